@@ -1,0 +1,69 @@
+#!/usr/bin/env bash
+# Installs what iob needs to build and run, idempotently:
+#   - a Python venv (outside the checkout) with libtorch (torch==2.13.0, for tch 0.26),
+#     libmujoco 3.17.0 (for mujoco-rs 7.0.0+mj-3.17.0) and the Meta-World 3.1.1 reference;
+#   - a folder holding a `libmujoco.so` link for mujoco-rs' dynamic linking;
+#   - `.cargo/config.toml` (git-ignored), so plain `cargo` builds and runs with no exports.
+# The venv lives in $IOB_CACHE_DIR (default ~/.cache/iob) under a name derived from the
+# pinned requirements, so a fresh clone or a CI run reuses it when the pins are unchanged.
+set -euo pipefail
+
+here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
+root="$(cd "$here/.." && pwd)"
+cache="${IOB_CACHE_DIR:-$HOME/.cache/iob}"
+python="${IOB_PYTHON:-python3}"
+metaworld_pin="metaworld==3.1.1"
+
+step() { printf '\033[1m[setup]\033[0m %s\n' "$*"; }
+
+pins_hash="$( (cat "$here/requirements.txt"; echo "$metaworld_pin"; "$python" --version) | sha256sum | cut -c1-12)"
+venv="${IOB_VENV:-$cache/venv-$pins_hash}"
+stamp="$venv/.iob-complete"
+
+if [[ -f "$stamp" ]]; then
+  step "Python venv up to date: $venv"
+else
+  step "creating Python venv $venv (torch is ~5 GB; this takes a few minutes the first time)"
+  mkdir -p "$cache"
+  rm -rf "$venv"
+  "$python" -m venv "$venv"
+  "$venv/bin/python" -m pip install --quiet --upgrade pip
+  step "installing pinned requirements (deploy/requirements.txt)"
+  "$venv/bin/python" -m pip install --progress-bar on -r "$here/requirements.txt"
+  step "installing $metaworld_pin without its mujoco==3.3.0 pin"
+  "$venv/bin/python" -m pip install --no-deps "$metaworld_pin"
+  touch "$stamp"
+fi
+
+site="$("$venv/bin/python" -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')"
+torch_lib="$site/torch/lib"
+mujoco_so="$(ls "$site"/mujoco/libmujoco.so.3.17.0 2>/dev/null || true)"
+metaworld_dir="$site/metaworld"
+[[ -f "$torch_lib/libtorch_cpu.so" ]] || { echo "setup: libtorch not found in $torch_lib" >&2; exit 1; }
+[[ -n "$mujoco_so" ]] || { echo "setup: libmujoco.so.3.17.0 not found in $site/mujoco" >&2; exit 1; }
+[[ -d "$metaworld_dir/assets" ]] || { echo "setup: Meta-World assets not found in $metaworld_dir" >&2; exit 1; }
+
+# mujoco-rs links against `libmujoco.so` in MUJOCO_DYNAMIC_LINK_DIR.
+mujoco_link_dir="$venv/mujoco-link"
+mkdir -p "$mujoco_link_dir"
+ln -sf "$mujoco_so" "$mujoco_link_dir/libmujoco.so"
+ln -sf "$mujoco_so" "$mujoco_link_dir/libmujoco.so.3.17.0"
+
+# Plain `cargo` in this checkout then builds and runs without exported variables: torch-sys
+# finds libtorch through the venv's python (LIBTORCH_USE_PYTORCH), mujoco-rs links the link
+# folder, and every binary and test carries an rpath to both libraries.
+mkdir -p "$root/.cargo"
+cat > "$root/.cargo/config.toml" <<TOML
+# Written by deploy/setup.sh for this machine; do not edit (re-run \`make setup\`).
+[env]
+LIBTORCH_USE_PYTORCH = "1"
+VIRTUAL_ENV = "$venv"
+PATH = { value = "$venv/bin:/usr/local/bin:/usr/bin:/bin:$HOME/.cargo/bin", force = true }
+MUJOCO_DYNAMIC_LINK_DIR = "$mujoco_link_dir"
+IOB_METAWORLD_DIR = "$metaworld_dir"
+IOB_PYTHON = "$venv/bin/python"
+
+[target.x86_64-unknown-linux-gnu]
+rustflags = ["-C", "link-arg=-Wl,-rpath,$torch_lib:$mujoco_link_dir"]
+TOML
+step "ready: torch $("$venv/bin/python" -c 'import torch; print(torch.__version__)'), mujoco 3.17.0, metaworld at $metaworld_dir"
