@@ -1,1 +1,285 @@
-//! placeholder
+//! Typed run configuration: one TOML file (`configs/*.toml`) holds every hyper-parameter of
+//! a run, parsed with serde into the structs below. Unknown keys and out-of-range values are
+//! errors that name the key and the file. The defaults are the paper's Table 1.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+mod validate;
+
+pub use validate::ConfigError;
+
+/// A whole run: what to train on, how, with which sources, and how it is deployed.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunConfig {
+    pub run: RunSection,
+    pub env: EnvSection,
+    pub agent: AgentConfig,
+    /// Source policies for transfer; empty for plain SAC.
+    pub sources: Vec<SourceConfig>,
+    pub distributed: DistributedConfig,
+}
+
+impl Default for RunConfig {
+    fn default() -> Self {
+        Self {
+            run: RunSection::default(),
+            env: EnvSection::default(),
+            agent: AgentConfig::default(),
+            sources: Vec::new(),
+            distributed: DistributedConfig::default(),
+        }
+    }
+}
+
+/// Run-level settings: seed, budget, evaluation and checkpoint cadence.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunSection {
+    /// Name used for the run folder (`<out_dir>/<name>-<timestamp>`).
+    pub name: String,
+    pub seed: u64,
+    /// Where run folders are created.
+    pub out_dir: PathBuf,
+    /// Environment steps to train for (all actors together).
+    pub total_env_steps: u64,
+    /// Evaluate the deterministic policy every this many environment steps (0: never).
+    pub eval_every: u64,
+    /// Episodes per evaluation (random goals; success = success at any step).
+    pub eval_episodes: usize,
+    /// Write a full checkpoint every this many environment steps (0: only at the end).
+    pub checkpoint_every: u64,
+    /// Also store the replay buffer in checkpoints (large, but makes resume exact).
+    pub checkpoint_replay: bool,
+    /// `cpu`, `cuda` or `cuda:N`.
+    pub device: String,
+    /// Intra-op threads for tch on CPU (0: leave libtorch's default).
+    pub threads: usize,
+}
+
+impl Default for RunSection {
+    fn default() -> Self {
+        Self {
+            name: "run".into(),
+            seed: 0,
+            out_dir: "runs".into(),
+            total_env_steps: 1_000_000,
+            eval_every: 10_000,
+            eval_episodes: 10,
+            checkpoint_every: 100_000,
+            checkpoint_replay: false,
+            device: "cpu".into(),
+            threads: 0,
+        }
+    }
+}
+
+/// Which environment the agent trains on.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EnvSection {
+    /// A Meta-World v3 task (`iob env list`) or `point-reach` (the tiny test task).
+    pub task: String,
+    /// Environments stepped by one actor (or by the single-process trainer).
+    pub envs_per_actor: usize,
+}
+
+impl Default for EnvSection {
+    fn default() -> Self {
+        Self { task: "push-back-v3".into(), envs_per_actor: 1 }
+    }
+}
+
+/// Which learning algorithm: SAC, CUP (= IOB with ε = 0) or IOB.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Algorithm {
+    Sac,
+    Cup,
+    Iob,
+}
+
+/// The agent's hyper-parameters (paper, Table 1 and section 4).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AgentConfig {
+    pub algorithm: Algorithm,
+    /// Hidden layer widths of the actor (Table 1: 3 fully-connected layers of 400).
+    pub actor_hidden: Vec<usize>,
+    /// Hidden layer widths of each critic (Table 1: 3 fully-connected layers of 400).
+    pub critic_hidden: Vec<usize>,
+    /// Ensemble size K (eq. 8).
+    pub critics: usize,
+    pub batch_size: usize,
+    /// Adam learning rate of actor, critics and α.
+    pub learning_rate: f64,
+    /// Discount γ.
+    pub gamma: f64,
+    /// Polyak rate τ of the target critics.
+    pub tau: f64,
+    /// Initial entropy weight α.
+    pub init_alpha: f64,
+    /// Target entropy; `None` means −|A|.
+    pub target_entropy: Option<f64>,
+    /// Log-std bounds of the actor's Gaussian (kept inside smoothly).
+    pub log_std_min: f64,
+    pub log_std_max: f64,
+    /// KL weight β_s of eq. 7.
+    pub beta: f64,
+    /// Probability ε that Behavior-π acts from the guidance policy (Algorithm 1).
+    pub epsilon: f64,
+    /// Actions sampled per candidate to estimate eq. 6.
+    pub guidance_samples: usize,
+    /// Environment steps before guidance is used (the paper: 0.25M).
+    pub guidance_start: u64,
+    /// Environment steps of uniformly random actions before the policy acts.
+    pub random_steps: u64,
+    /// Gradient updates per environment step.
+    pub updates_per_step: f64,
+    /// Transitions kept in replay.
+    pub replay_capacity: usize,
+}
+
+impl Default for AgentConfig {
+    fn default() -> Self {
+        Self {
+            algorithm: Algorithm::Iob,
+            actor_hidden: vec![400, 400, 400],
+            critic_hidden: vec![400, 400, 400],
+            critics: 4,
+            batch_size: 1280,
+            learning_rate: 3e-4,
+            gamma: 0.99,
+            tau: 0.005,
+            init_alpha: 1.0,
+            target_entropy: None,
+            log_std_min: -20.0,
+            log_std_max: 2.0,
+            beta: 30.0,
+            epsilon: 0.2,
+            guidance_samples: 5,
+            guidance_start: 250_000,
+            random_steps: 10_000,
+            updates_per_step: 1.0,
+            replay_capacity: 1_000_000,
+        }
+    }
+}
+
+impl AgentConfig {
+    /// ε as the algorithm uses it: CUP and SAC never act from the guidance policy.
+    pub fn effective_epsilon(&self) -> f64 {
+        match self.algorithm {
+            Algorithm::Iob => self.epsilon,
+            Algorithm::Cup | Algorithm::Sac => 0.0,
+        }
+    }
+}
+
+/// One source policy for transfer.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "lowercase", deny_unknown_fields)]
+pub enum SourceConfig {
+    /// A Meta-World scripted policy, wrapped as N(atanh(clip(a, ±clip)), σ).
+    Scripted {
+        task: String,
+        #[serde(default = "default_scripted_sigma")]
+        sigma: f64,
+        #[serde(default = "default_scripted_clip")]
+        clip: f64,
+    },
+    /// An actor exported by `iob` (safetensors).
+    Checkpoint { path: PathBuf },
+    /// A uniformly random policy (the paper's ablation).
+    Random,
+}
+
+fn default_scripted_sigma() -> f64 {
+    0.5
+}
+fn default_scripted_clip() -> f64 {
+    0.995
+}
+
+/// Transport used for transitions and weights between actors and the learner.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Transport {
+    /// Zero-copy shared memory on one host.
+    Iceoryx2,
+    /// gRPC streaming, across hosts.
+    Grpc,
+}
+
+/// Deployment of the learner and actors.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DistributedConfig {
+    pub transport: Transport,
+    /// Address the learner's gRPC service (status, and transitions with `grpc`) listens on.
+    pub listen: String,
+    /// Actors started by `iob launch`.
+    pub actors: usize,
+    /// Transitions per batch sent by an actor.
+    pub batch_transitions: usize,
+    /// Broadcast weights every this many updates.
+    pub weights_every: u64,
+    /// Target updates per environment step (Reverb's samples-per-insert, in updates).
+    pub samples_per_insert: f64,
+    /// How far (in env steps) the ratio may drift before the faster side waits.
+    pub rate_tolerance: f64,
+    /// Shared secret actors must present (gRPC metadata); empty: none.
+    pub token: String,
+    /// TLS certificate and key (PEM) for the gRPC server; both or neither.
+    pub tls_cert: Option<PathBuf>,
+    pub tls_key: Option<PathBuf>,
+    /// CA certificate actors use to verify the learner.
+    pub tls_ca: Option<PathBuf>,
+}
+
+impl Default for DistributedConfig {
+    fn default() -> Self {
+        Self {
+            transport: Transport::Iceoryx2,
+            listen: "127.0.0.1:50051".into(),
+            actors: 2,
+            batch_transitions: 64,
+            weights_every: 100,
+            samples_per_insert: 1.0,
+            rate_tolerance: 1000.0,
+            token: String::new(),
+            tls_cert: None,
+            tls_key: None,
+            tls_ca: None,
+        }
+    }
+}
+
+impl RunConfig {
+    /// Reads, parses and validates a config file.
+    pub fn load(path: impl AsRef<Path>) -> Result<Self, ConfigError> {
+        let path = path.as_ref();
+        let text = std::fs::read_to_string(path)
+            .map_err(|source| ConfigError::Read { path: path.to_owned(), source })?;
+        Self::parse(&text, path)
+    }
+
+    /// Parses and validates TOML text; `origin` names the file in errors.
+    pub fn parse(text: &str, origin: &Path) -> Result<Self, ConfigError> {
+        let config: RunConfig = toml::from_str(text)
+            .map_err(|err| ConfigError::Parse { path: origin.to_owned(), message: err.to_string() })?;
+        config.validate().map_err(|(key, message)| ConfigError::Invalid {
+            path: origin.to_owned(),
+            key,
+            message,
+        })?;
+        Ok(config)
+    }
+
+    /// The resolved config as TOML, as written into a run folder.
+    pub fn to_toml(&self) -> String {
+        toml::to_string_pretty(self).expect("a RunConfig always serialises")
+    }
+}
