@@ -20,6 +20,9 @@ pins_hash="$( (cat "$here/requirements.txt"; echo "$metaworld_pin"; "$python" --
 venv="${IOB_VENV:-$cache/venv-$pins_hash}"
 stamp="$venv/.iob-complete"
 
+# `setup.sh --print-python` names the venv's python (for make targets that run Python).
+if [[ "${1:-}" == "--print-python" ]]; then echo "$venv/bin/python"; exit 0; fi
+
 if [[ -f "$stamp" ]]; then
   step "Python venv up to date: $venv"
 else
@@ -60,6 +63,7 @@ LIBTORCH_USE_PYTORCH = "1"
 VIRTUAL_ENV = "$venv"
 PATH = { value = "$venv/bin:/usr/local/bin:/usr/bin:/bin:$HOME/.cargo/bin", force = true }
 MUJOCO_DYNAMIC_LINK_DIR = "$mujoco_link_dir"
+IOB_TORCH_LIB = "$torch_lib"
 IOB_METAWORLD_DIR = "$metaworld_dir"
 IOB_PYTHON = "$venv/bin/python"
 

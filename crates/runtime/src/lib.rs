@@ -1,1 +1,8 @@
-//! placeholder
+//! The roles that run an agent: the single-process trainer (`iob train`), and the learner,
+//! actors and launcher of a distributed run. Each role is built from the same pieces
+//! (`iob-agent` for the mathematics, `iob-transport` for the channels), so one process or
+//! many learn the same way.
+
+pub mod run_dir;
+
+pub use run_dir::{CsvLog, RunDir};

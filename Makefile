@@ -1,0 +1,42 @@
+# iob: the two commands a new user needs are `make run` and `make test`; each sets up first.
+# Everything runs through cargo's release profile so that tests, benchmarks and runs share
+# one build.
+
+SHELL := /bin/bash
+CARGO ?= cargo
+IOB := target/release/iob
+
+.PHONY: setup build run test lint parity bench clean-cache help
+
+help:
+	@echo "make run     train IOB with a learner and 2 actors (configs/quickstart.toml)"
+	@echo "make test    format check, clippy, and the whole test suite"
+	@echo "make setup   install libtorch, MuJoCo and the Meta-World reference (idempotent)"
+	@echo "make parity  the full Meta-World parity harness (all tasks, many seeds)"
+	@echo "make bench   the benchmarks (env, learner, transport); they print figures"
+
+setup:
+	@bash deploy/setup.sh
+
+build: setup
+	$(CARGO) build --release --bins
+
+run: build
+	$(IOB) train --config configs/quickstart.toml
+
+lint: setup
+	$(CARGO) fmt --all --check
+	$(CARGO) clippy --release --workspace --all-targets -- -D warnings
+
+test: lint
+	$(CARGO) test --release --workspace --lib --bins --tests
+
+parity: build
+	"$$(bash deploy/setup.sh --print-python)" tests/parity/parity.py --iob $(IOB) --seeds 50 --steps 200
+
+bench: build
+	$(IOB) env bench --task push-v3 --steps 20000 --json
+	$(IOB) bench learner --json
+
+clean-cache:
+	@echo "removing $${IOB_CACHE_DIR:-$$HOME/.cache/iob}"; rm -rf "$${IOB_CACHE_DIR:-$$HOME/.cache/iob}"
