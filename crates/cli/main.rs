@@ -4,6 +4,7 @@
 use anyhow::Result;
 use clap::{Parser, Subcommand};
 
+mod env_cmd;
 mod logging;
 
 #[derive(Parser)]
@@ -16,7 +17,11 @@ struct Cli {
 }
 
 #[derive(Subcommand)]
-enum Command {}
+enum Command {
+    /// Meta-World environments: list, replay, rollout, bench
+    #[command(subcommand)]
+    Env(env_cmd::EnvCommand),
+}
 
 fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
@@ -32,5 +37,7 @@ fn main() -> std::process::ExitCode {
 }
 
 fn run(command: Command) -> Result<()> {
-    match command {}
+    match command {
+        Command::Env(cmd) => env_cmd::run(cmd),
+    }
 }

@@ -1,0 +1,53 @@
+//! The registry of ported tasks: one line per task, pointing at its [`TaskSpec`] and
+//! constructor. See the crate documentation for how to add one.
+
+use crate::error::MetaWorldError;
+use crate::sawyer_xyz_env::{SawyerXyzEnv, TaskBuilder, TaskSpec};
+
+pub mod pick_place;
+pub mod push;
+pub mod reach;
+
+/// A registered task: its constants and how to build it from its model.
+pub struct TaskEntry {
+    pub spec: &'static TaskSpec,
+    pub build: TaskBuilder,
+}
+
+/// Every ported task, in Meta-World's naming.
+pub const REGISTRY: &[TaskEntry] = &[
+    TaskEntry {
+        spec: &reach::SPEC,
+        build: reach::SawyerReachEnvV3::build,
+    },
+    TaskEntry {
+        spec: &push::SPEC,
+        build: push::SawyerPushEnvV3::build,
+    },
+    TaskEntry {
+        spec: &pick_place::SPEC,
+        build: pick_place::SawyerPickPlaceEnvV3::build,
+    },
+];
+
+/// The names of all ported tasks, in registry order.
+pub fn task_names() -> impl Iterator<Item = &'static str> {
+    REGISTRY.iter().map(|entry| entry.spec.name)
+}
+
+/// The registry entry for `name`, or an error listing the valid names.
+pub fn lookup(name: &str) -> Result<&'static TaskEntry, MetaWorldError> {
+    REGISTRY
+        .iter()
+        .find(|entry| entry.spec.name == name)
+        .ok_or_else(|| MetaWorldError::UnknownTask {
+            name: name.to_owned(),
+            valid: task_names().collect::<Vec<_>>().join(", "),
+        })
+}
+
+/// Builds the environment for task `name` (e.g. `"push-v3"`).
+pub fn make(name: &str) -> Result<SawyerXyzEnv, MetaWorldError> {
+    let entry = lookup(name)?;
+    SawyerXyzEnv::with_task(entry.spec, entry.build)
+}
