@@ -2,7 +2,8 @@
 //! Python `get_action`, on observations from real Python environment rollouts.
 //!
 //! `tests/parity/make_policy_fixtures.py` runs the rollouts (random goals, scripted policy
-//! plus noise) and writes (observation, action) pairs as float64 bit patterns into a temp
+//! plus noise), probes jittered copies of the observations near the policies' thresholds,
+//! and writes (observation, action) pairs as float64 bit patterns into a temp
 //! dir; nothing large is committed. Run with `-- --nocapture` to see the per-task table.
 
 use std::path::Path;
@@ -88,6 +89,31 @@ impl Worst {
     }
 }
 
+/// Worst deviations of `raw_action` from `get_action` and of `act` from its clip.
+struct Deviations {
+    raw: Worst,
+    act: Worst,
+}
+
+fn compare(task: &str, observations: &Value, actions: &Value) -> (usize, Deviations) {
+    let policy = policy_for(task).unwrap();
+    let (observations, actions) = (
+        observations.as_array().unwrap(),
+        actions.as_array().unwrap(),
+    );
+    assert_eq!(observations.len(), actions.len(), "{task}");
+    let (mut raw, mut act) = (Worst::default(), Worst::default());
+    for (i, (obs, action)) in observations.iter().zip(actions).enumerate() {
+        let obs = floats(obs);
+        assert_eq!(obs.len(), OBS_DIM, "{task} sample {i}");
+        let python: [f64; 4] = floats(action).try_into().expect("4-d action");
+        raw.update(i, policy.raw_action(&obs), python);
+        // What the environment executes: `np.clip(action, -1, 1)` in `SawyerXYZEnv.step`.
+        act.update(i, policy.act(&obs), python.map(|a| a.clamp(-1.0, 1.0)));
+    }
+    (observations.len(), Deviations { raw, act })
+}
+
 #[test]
 fn scripted_policies_match_python_get_action() {
     let dir = tempfile::tempdir().unwrap();
@@ -96,37 +122,27 @@ fn scripted_policies_match_python_get_action() {
 
     let mut failures = Vec::new();
     println!(
-        "{:<20} {:>7} {:>14} {:>14}",
-        "task", "samples", "max|raw-py|", "max|act-clip|"
+        "{:<20} {:>8} {:>7} {:>12} {:>12} {:>12} {:>12}",
+        "", "rollout", "probe", "rollout", "rollout", "probe", "probe"
+    );
+    println!(
+        "{:<20} {:>8} {:>7} {:>12} {:>12} {:>12} {:>12}",
+        "task", "samples", "samples", "|raw-py|", "|act-clip|", "|raw-py|", "|act-clip|"
     );
     for &task in tasks_with_policies() {
         let Some(fixture) = tasks.get(task) else {
             failures.push(format!("{task}: no fixtures"));
             continue;
         };
-        let policy = policy_for(task).unwrap();
-        let observations = fixture["obs"].as_array().unwrap();
-        let actions = fixture["action"].as_array().unwrap();
-        assert_eq!(observations.len(), actions.len(), "{task}");
-
-        let (mut raw_worst, mut act_worst) = (Worst::default(), Worst::default());
-        for (i, (obs, action)) in observations.iter().zip(actions).enumerate() {
-            let obs = floats(obs);
-            assert_eq!(obs.len(), OBS_DIM, "{task} sample {i}");
-            let python: [f64; 4] = floats(action).try_into().expect("4-d action");
-            raw_worst.update(i, policy.raw_action(&obs), python);
-            // What the environment executes: `np.clip(action, -1, 1)` in `SawyerXYZEnv.step`.
-            act_worst.update(i, policy.act(&obs), python.map(|a| a.clamp(-1.0, 1.0)));
-        }
+        let (rollout_samples, rollout) = compare(task, &fixture["obs"], &fixture["action"]);
+        let (probe_samples, probe) = compare(task, &fixture["probe_obs"], &fixture["probe_action"]);
         println!(
-            "{task:<20} {:>7} {:>14.3e} {:>14.3e}",
-            observations.len(),
-            raw_worst.deviation,
-            act_worst.deviation
+            "{task:<20} {rollout_samples:>8} {probe_samples:>7} {:>12.3e} {:>12.3e} {:>12.3e} {:>12.3e}",
+            rollout.raw.deviation, rollout.act.deviation, probe.raw.deviation, probe.act.deviation
         );
 
-        if observations.len() < MIN_SAMPLES_PER_TASK {
-            failures.push(format!("{task}: only {} samples", observations.len()));
+        if rollout_samples < MIN_SAMPLES_PER_TASK {
+            failures.push(format!("{task}: only {rollout_samples} rollout samples"));
         }
         let missed = fixture["missed_branches"].as_array().unwrap();
         if !missed.is_empty() {
@@ -134,7 +150,13 @@ fn scripted_policies_match_python_get_action() {
                 "{task}: rollouts never reached Python branches {missed:?}"
             ));
         }
-        for (what, worst) in [("raw_action", &raw_worst), ("act", &act_worst)] {
+        let all = [
+            ("rollout raw_action", &rollout.raw),
+            ("rollout act", &rollout.act),
+            ("probe raw_action", &probe.raw),
+            ("probe act", &probe.act),
+        ];
+        for (what, worst) in all {
             if worst.deviation > TOLERANCE {
                 failures.push(format!(
                     "{task}: {what} deviates by {:e} at sample {}: rust {:?}, python {:?}",

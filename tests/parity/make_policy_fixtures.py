@@ -3,8 +3,9 @@
 The observations come from real Meta-World v3 environment rollouts: each episode resets
 with a fresh random goal and object placement, then acts with the task's scripted policy
 plus Gaussian noise, so that every phase of the policy (approach, grasp, carry, ...) is
-visited and the observations sit near the phase boundaries as well as inside them. For
-every visited observation the noiseless `get_action` is recorded.
+visited. For every visited observation the noiseless `get_action` is recorded, and also
+for moved copies of it ("probes", see `probes`) that land near the policy's thresholds.
+The output is the same on every run for a given `--seed`.
 
 Floats are written as the integer bit patterns of their IEEE-754 float64 value, so that
 the Rust side reads back exactly what numpy computed (no decimal round trip).
@@ -24,7 +25,6 @@ import ast
 import importlib.metadata
 import inspect
 import json
-import struct
 import sys
 import time
 import warnings
@@ -52,6 +52,32 @@ POLICIES = {
 }
 
 
+# Rollouts rarely sit within a few millimetres of a policy's thresholds, so next to each
+# rollout observation the script also records probes: copies of it moved on the fields
+# that policies read (hand, gripper, object position, goal). Jointly, with Gaussian jitter
+# at each of PROBE_SCALES (metres); and one coordinate at a time, by a uniform offset up
+# to PROBE_OFFSET, which reaches a threshold in one quantity (say hand height) while the
+# others keep the phase it applies in.
+PROBE_SCALES = (0.003, 0.01, 0.03, 0.1)
+SINGLE_COORDINATE_PROBES = 8
+PROBE_OFFSET = 0.2
+PROBED_FIELDS = np.r_[0:7, 36:39]
+
+
+def probes(obs: np.ndarray, rng: np.random.Generator) -> list[np.ndarray]:
+    """Copies of `obs` moved as described above."""
+    moved = []
+    for scale in PROBE_SCALES:
+        probe = obs.copy()
+        probe[PROBED_FIELDS] += rng.normal(0.0, scale, size=len(PROBED_FIELDS))
+        moved.append(probe)
+    for _ in range(SINGLE_COORDINATE_PROBES):
+        probe = obs.copy()
+        probe[rng.choice(PROBED_FIELDS)] += rng.uniform(-PROBE_OFFSET, PROBE_OFFSET)
+        moved.append(probe)
+    return moved
+
+
 def _reset_mocap_welds_mujoco_3_17(self) -> None:
     """Meta-World 3.1.1's `reset_mocap_welds`, for MuJoCo >= 3.17.
 
@@ -71,7 +97,7 @@ SawyerMocapBase.reset_mocap_welds = _reset_mocap_welds_mujoco_3_17
 
 def float_bits(values) -> list[int]:
     """The float64 bit pattern of each value (float32 actions widen exactly)."""
-    return [struct.unpack("<Q", struct.pack("<d", float(v)))[0] for v in values]
+    return np.asarray(values, dtype=np.float64).view(np.uint64).tolist()
 
 
 class BranchTracer:
@@ -119,26 +145,42 @@ class BranchTracer:
 def rollouts(task: str, rng: np.random.Generator, episodes: int, steps: int, noise: float):
     env_cls = metaworld.ALL_V3_ENVIRONMENTS_GOAL_OBSERVABLE[f"{task}-goal-observable"]
     env = env_cls(seed=int(rng.integers(2**31)))
+    # Draw resets from the env's own seeded generator, not numpy's global one, so that the
+    # fixtures are the same on every run.
+    env.seeded_rand_vec = True
+    env.seed(int(rng.integers(2**31)))
     policy = POLICIES[task]()
     tracer = BranchTracer(POLICIES[task])
     observations, actions = [], []
+    probe_observations, probe_actions = [], []
+    # A separate stream, so that probing does not change the rollouts.
+    probe_rng = np.random.default_rng(rng.integers(2**63))
     for _ in range(episodes):
         # The goal-observable constructor freezes the random vector after its first reset;
         # unfreeze it so that every episode draws a new goal and object placement.
         env._freeze_rand_vec = False
-        obs, _ = env.reset(seed=int(rng.integers(2**31)))
+        obs, _ = env.reset()
         for _ in range(steps):
             assert obs.dtype == np.float64 and obs.shape == (39,), (obs.dtype, obs.shape)
             with tracer:
                 action = policy.get_action(obs)
             observations.append(float_bits(obs))
             actions.append(float_bits(action))
+            for probe in probes(obs, probe_rng):
+                probe_observations.append(float_bits(probe))
+                probe_actions.append(float_bits(policy.get_action(probe)))
             noisy = action + rng.normal(0.0, noise, size=action.shape)
             obs, _, terminated, truncated, _ = env.step(np.clip(noisy, -1.0, 1.0))
             if terminated or truncated:
                 break
     env.close()
-    return {"obs": observations, "action": actions, "missed_branches": tracer.missed()}
+    return {
+        "obs": observations,
+        "action": actions,
+        "probe_obs": probe_observations,
+        "probe_action": probe_actions,
+        "missed_branches": tracer.missed(),
+    }
 
 
 def main() -> None:
