@@ -9,7 +9,8 @@
 use std::path::Path;
 use std::process::Command;
 
-use iob_metaworld::policies::{OBS_DIM, policy_for, tasks_with_policies};
+use iob_metaworld::OBS_DIM;
+use iob_metaworld::policies::{policy_for, tasks_with_policies};
 use serde_json::Value;
 
 /// Largest allowed |Rust - Python| per action component.

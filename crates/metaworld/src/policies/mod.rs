@@ -28,10 +28,7 @@ mod push_wall;
 mod reach;
 mod shelf_place;
 
-/// Length of a Meta-World v3 observation.
-pub const OBS_DIM: usize = 39;
-/// Length of a Meta-World action: xyz hand displacement, then grab effort.
-pub const ACTION_DIM: usize = 4;
+use crate::{ACTION_DIM, OBS_DIM};
 
 /// A Meta-World scripted policy: a pure function of the observation.
 pub trait ScriptedPolicy: Send + Sync {
