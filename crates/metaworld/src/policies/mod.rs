@@ -110,7 +110,9 @@ pub const DEFAULT_ATANH_CLIP: f64 = 0.995;
 /// A pre-tanh diagonal Gaussian: `u ~ N(mean, exp(log_std)²)`, action `tanh(u)`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SourceDistribution {
+    /// Pre-tanh mean, `atanh(clip(a, -c, c))`.
     pub mean: [f64; ACTION_DIM],
+    /// `ln σ`, the same in every dimension.
     pub log_std: [f64; ACTION_DIM],
 }
 
@@ -172,8 +174,12 @@ impl GaussianSource {
 }
 
 /// `N(atanh(clip(action, -clip, clip)), sigma²)` for one scripted action; see
-/// [`GaussianSource`] for why the clip exists. `clip` must be in (0, 1).
+/// [`GaussianSource`] for why the clip exists. `clip` must be in (0, 1) and `sigma` > 0.
 pub fn source_distribution(action: [f64; ACTION_DIM], clip: f64, sigma: f64) -> SourceDistribution {
+    debug_assert!(
+        clip > 0.0 && clip < 1.0 && sigma > 0.0,
+        "clip {clip}, sigma {sigma}"
+    );
     SourceDistribution {
         mean: action.map(|a| odd_atanh(a.clamp(-clip, clip))),
         log_std: [sigma.ln(); ACTION_DIM],
