@@ -145,7 +145,9 @@ def compare(task: str, seed: int, py: dict, rust: list[dict], dev: dict) -> None
         dev["truncated_mismatch"] = dev.get("truncated_mismatch", 0) + int(
             bool(line["truncated"]) != rec["truncated"]
         )
+        # Coverage: how often Python saw success and a grasp (the contact-force path).
         dev["py_successes"] = dev.get("py_successes", 0) + int(rec["info"]["success"] > 0)
+        dev["py_grasps"] = dev.get("py_grasps", 0) + int(rec["info"]["grasp_success"] > 0)
 
 
 def check(dev: dict) -> list[str]:
@@ -200,13 +202,15 @@ def main() -> int:
         print(json.dumps({"tolerances": {"obs": OBS_TOL, "reward": REWARD_TOL, "info": INFO_TOL}, "tasks": results}))
     else:
         cols = ["reset_obs", "obs", "reward", *INFO_FIELDS]
-        print(f"{'task':<20}" + "".join(f"{c[:14]:>15}" for c in cols) + f"{'success':>12}{'':>6}")
+        print(f"{'task':<20}" + "".join(f"{c[:14]:>15}" for c in cols)
+              + f"{'success agree':>14}{'py succ':>9}{'py grasp':>9}{'':>6}")
         for task, r in results.items():
             agree = f"{r.get('success_agree', 0)}/{r.get('success_total', 0)}"
             print(
                 f"{task:<20}"
                 + "".join(f"{r.get(c, 0.0):>15.3e}" for c in cols)
-                + f"{agree:>12}{'ok' if r['pass'] else 'FAIL':>6}"
+                + f"{agree:>14}{r.get('py_successes', 0):>9}{r.get('py_grasps', 0):>9}"
+                + f"{'ok' if r['pass'] else 'FAIL':>6}"
             )
             for failure in r["failures"]:
                 print(f"  {task}: {failure}")

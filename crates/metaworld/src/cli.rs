@@ -13,7 +13,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::policies::{ScriptedPolicy, policy_for};
-use crate::sawyer_xyz_env::{ACTION_DIM, FRAME_SKIP, Info, OBS_DIM, SawyerXyzEnv};
+use crate::sawyer_xyz_env::{ACTION_DIM, FRAME_SKIP, Info, OBS_DIM};
 use crate::tasks::{make, task_names};
 
 /// `iob env list`: the task names, one per line.
@@ -112,7 +112,7 @@ pub struct RolloutSummary {
 
 enum Actor {
     Scripted(Box<dyn ScriptedPolicy>),
-    Random(ChaCha8Rng),
+    Random(Box<ChaCha8Rng>),
 }
 
 impl Actor {
@@ -148,7 +148,7 @@ pub fn rollout(
     env.seed(seed);
     let mut actor = match policy {
         PolicyKind::Scripted => Actor::Scripted(policy_for(task)?),
-        PolicyKind::Random => Actor::Random(action_rng(seed)),
+        PolicyKind::Random => Actor::Random(Box::new(action_rng(seed))),
     };
     let (mut successes, mut total_return) = (0usize, 0.0);
     for _ in 0..episodes {
@@ -187,49 +187,48 @@ pub struct BenchSummary {
     pub physics_steps_per_sec: f64,
 }
 
-/// `iob env bench`: `steps` random-action steps on one env, one thread, then as many bare
-/// `mj_step` batches of `FRAME_SKIP` on the same model for the physics-only rate.
+/// `iob env bench`: `steps` random-action steps on one env, one thread, timing only the
+/// `step` calls. For the physics-only rate a second env runs the same actions with only
+/// their mocap/control writes and the bare `mj_step` calls; the two alternate episode by
+/// episode so that both see the same machine load.
 pub fn bench(task: &str, steps: usize, seed: u64) -> Result<BenchSummary> {
     let mut env = make(task)?;
+    let mut bare = make(task)?;
     env.seed(seed);
+    bare.seed(seed);
     let mut rng = action_rng(seed);
-    env.reset_random()?;
-    let mut in_step = Duration::ZERO;
-    for _ in 0..steps {
-        let action = random_action(&mut rng);
-        let start = Instant::now();
-        let step = env.step(&action)?;
-        in_step += start.elapsed();
-        if step.truncated {
-            env.reset_random()?;
+    let episode_len = env.spec().max_path_length;
+    let (mut env_time, mut bare_time) = (Duration::ZERO, Duration::ZERO);
+    let mut done = 0;
+    while done < steps {
+        let actions: Vec<[f64; ACTION_DIM]> = (0..(steps - done).min(episode_len))
+            .map(|_| random_action(&mut rng))
+            .collect();
+        env.reset_random()?;
+        for action in &actions {
+            let start = Instant::now();
+            let step = env.step(action)?;
+            env_time += start.elapsed();
+            std::hint::black_box(step);
         }
+        bare.reset_random()?;
+        for action in &actions {
+            bare.set_controls(action);
+            let physics = bare.physics_mut();
+            let start = Instant::now();
+            for _ in 0..FRAME_SKIP {
+                physics.step();
+            }
+            bare_time += start.elapsed();
+        }
+        done += actions.len();
     }
-    let physics_rate = bare_physics_rate(&mut env, steps)?;
     Ok(BenchSummary {
         task: task.to_owned(),
         steps,
-        steps_per_sec: steps as f64 / in_step.as_secs_f64(),
-        physics_steps_per_sec: physics_rate,
+        steps_per_sec: steps as f64 / env_time.as_secs_f64(),
+        physics_steps_per_sec: steps as f64 / bare_time.as_secs_f64(),
     })
-}
-
-/// `mj_step` calls per second divided by `FRAME_SKIP`, from a fresh reset, in episodes of
-/// the same length as the env's so that the state stays comparable.
-fn bare_physics_rate(env: &mut SawyerXyzEnv, steps: usize) -> Result<f64> {
-    let mut elapsed = Duration::ZERO;
-    let mut done = 0;
-    while done < steps {
-        env.reset_random()?;
-        let chunk = (steps - done).min(env.spec().max_path_length);
-        let physics = env.physics_mut();
-        let start = Instant::now();
-        for _ in 0..chunk * FRAME_SKIP {
-            physics.step();
-        }
-        elapsed += start.elapsed();
-        done += chunk;
-    }
-    Ok(steps as f64 / elapsed.as_secs_f64())
 }
 
 #[cfg(test)]

@@ -51,3 +51,47 @@ pub fn make(name: &str) -> Result<SawyerXyzEnv, MetaWorldError> {
     let entry = lookup(name)?;
     SawyerXyzEnv::with_task(entry.spec, entry.build)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use iob_env::Environment;
+
+    #[test]
+    fn unknown_task_lists_the_valid_ones() {
+        let err = make("push-v2").err().expect("push-v2 is not registered");
+        let message = err.to_string();
+        assert!(message.contains("push-v2"), "{message}");
+        for name in task_names() {
+            assert!(message.contains(name), "{message} should list {name}");
+        }
+    }
+
+    #[test]
+    fn every_registered_task_builds_resets_and_steps() {
+        for name in task_names() {
+            let mut env = make(name).unwrap();
+            assert_eq!(env.name(), name);
+            assert_eq!(
+                env.spec().random_reset_low.len(),
+                env.spec().random_reset_high.len()
+            );
+            let obs = env.reset().unwrap();
+            assert_eq!(obs.len(), env.obs_dim());
+            let step = env.step(&[0.1, -0.1, 0.1, 0.5]).unwrap();
+            assert!(
+                step.obs.iter().all(|v| v.is_finite()),
+                "{name}: {:?}",
+                step.obs
+            );
+        }
+    }
+
+    #[test]
+    fn names_are_unique() {
+        let mut names: Vec<_> = task_names().collect();
+        names.sort_unstable();
+        names.dedup();
+        assert_eq!(names.len(), REGISTRY.len());
+    }
+}

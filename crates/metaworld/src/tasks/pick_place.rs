@@ -87,17 +87,10 @@ impl SawyerPickPlaceEnvV3 {
         let y_caging = hamacher_product(left_caging, right_caging);
 
         // x-z distances: Python zeroes y by adding `[0, -y, 0]`, which leaves an exact 0.
-        let tcp_obj_norm_x_z = norm3([
-            tcp[0] - obj_pos[0],
-            (tcp[1] - tcp[1]) - (obj_pos[1] - obj_pos[1]),
-            tcp[2] - obj_pos[2],
-        ]);
+        let tcp_obj_norm_x_z = norm3([tcp[0] - obj_pos[0], 0.0, tcp[2] - obj_pos[2]]);
         let (obj_init, init_tcp) = (base.obj_init_pos, base.init_tcp);
-        let tcp_obj_x_z_margin = norm3([
-            obj_init[0] - init_tcp[0],
-            (obj_init[1] - obj_init[1]) - (init_tcp[1] - init_tcp[1]),
-            obj_init[2] - init_tcp[2],
-        ]) - x_z_success_margin;
+        let tcp_obj_x_z_margin =
+            norm3([obj_init[0] - init_tcp[0], 0.0, obj_init[2] - init_tcp[2]]) - x_z_success_margin;
         let x_z_caging = tolerance(
             tcp_obj_norm_x_z,
             (0.0, x_z_success_margin),
@@ -105,7 +98,8 @@ impl SawyerPickPlaceEnvV3 {
             Sigmoid::LongTail,
         );
 
-        let gripper_closed = action[3].max(0.0).min(1.0);
+        // Python's min(max(0, a), 1); the action is finite.
+        let gripper_closed = action[3].clamp(0.0, 1.0);
         let caging = hamacher_product(y_caging, x_z_caging);
         let gripping = if caging > 0.97 { gripper_closed } else { 0.0 };
         let caging_and_gripping = hamacher_product(caging, gripping);

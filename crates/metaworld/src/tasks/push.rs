@@ -55,12 +55,10 @@ impl SawyerPushEnvV3 {
     /// Python `fix_extreme_obj_pos`: its xy correction is `body_com - body_com`, i.e. zero,
     /// so this is the configured xy at the object body's current height.
     fn fix_extreme_obj_pos(&self, base: &SawyerBase, orig_init_pos: Vec3) -> Vec3 {
-        let obj = base.get_body_com(self.obj_body);
-        let diff = [obj[0] - obj[0], obj[1] - obj[1]];
         [
-            orig_init_pos[0] + diff[0],
-            orig_init_pos[1] + diff[1],
-            obj[2],
+            orig_init_pos[0],
+            orig_init_pos[1],
+            base.get_body_com(self.obj_body)[2],
         ]
     }
 
