@@ -1,1 +1,49 @@
-//! placeholder
+//! The learning core of `iob`: SAC, CUP and IOB (Li et al., "IOB: Integrating Optimization
+//! Transfer and Behavior Transfer for Multi-Policy Reuse") in tch.
+//!
+//! * [`policy`]: the tanh-Gaussian policy distribution (log-prob, analytic KL).
+//! * [`nets`], [`ensemble`]: the actor, and the K-critic ensemble evaluated in one batched
+//!   matmul (`min_k Q_θk`, eq. 8).
+//! * [`guidance`]: the candidate set Π^s (eq. 5) and the guidance policy π_g (eq. 6).
+//! * [`learner`]: [`Agent`], one gradient step of Algorithm 2 with the eq. 7 actor loss.
+//! * [`behavior`]: Behavior-π (Algorithm 1), also as a standalone [`BehaviorPolicy`] for
+//!   actor processes that receive [`Weights`].
+//! * [`sources`]: source policies (exported actors, scripted controllers, random).
+//! * [`replay`]: the replay buffer, which caches the sources' outputs per transition.
+//! * [`adam`], [`checkpoint`], [`weights`]: optimiser state, exact resume, broadcasts.
+//! * [`run_loop`]: a minimal single-process environment loop and evaluation.
+//! * [`bench`]: `iob bench learner`.
+//!
+//! SAC is IOB without sources; CUP is IOB with ε = 0 (no behaviour transfer).
+
+pub mod adam;
+pub mod behavior;
+pub mod bench;
+pub mod checkpoint;
+pub mod device;
+pub mod ensemble;
+pub mod error;
+pub mod guidance;
+pub mod learner;
+pub mod nets;
+pub mod policy;
+pub mod replay;
+pub mod rng;
+pub mod run_loop;
+pub mod sources;
+pub mod weights;
+
+pub use behavior::{Act, BehaviorPolicy, Mode};
+pub use bench::{BenchReport, bench_learner};
+pub use checkpoint::{Manifest, read_manifest};
+pub use device::{parse_device, set_threads};
+pub use error::{AgentError, Result};
+pub use guidance::Precision;
+pub use learner::{Agent, UpdateMetrics};
+pub use replay::{ReplayBuffer, Transition};
+pub use run_loop::{EvalResult, LoopReport, evaluate, run_loop};
+pub use sources::{
+    ActorSource, RandomSource, ScriptedFn, ScriptedSource, SourceOutput, SourcePolicy,
+    build_sources,
+};
+pub use weights::Weights;

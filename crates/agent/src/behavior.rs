@@ -1,0 +1,270 @@
+//! Behavior-π (Algorithm 1): with probability ε act from the guidance policy chosen at this
+//! state by the current critics (eq. 6 on that state, M samples), otherwise from the target
+//! policy. [`BehaviorPolicy`] runs it on its own in an actor process, from the weights the
+//! learner broadcasts and its own source policies; the single-process [`crate::Agent`]
+//! runs the same code on its live networks.
+
+use iob_config::{AgentConfig, Algorithm};
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+use tch::{Device, Tensor};
+
+use crate::ensemble::Ensemble;
+use crate::error::{AgentError, Result};
+use crate::guidance::{self, Precision};
+use crate::nets::Actor;
+use crate::policy::TanhGaussian;
+use crate::rng::{normal, rng_for, stream};
+use crate::sources::{SourcePolicy, query_sources, to_vec};
+use crate::weights::Weights;
+
+/// What the agent did at one state, and what the replay buffer must cache with it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Act {
+    /// The action in `[-1, 1]^A`.
+    pub action: Vec<f64>,
+    /// The sources' pre-tanh mean and log-std at this state, `[n * A]` (see [`crate::Transition`]).
+    pub source_mean: Vec<f32>,
+    pub source_log_std: Vec<f32>,
+    /// `Some(c)` when Behavior-π acted from the guidance policy, candidate `c` (`n` = target).
+    pub guided: Option<usize>,
+}
+
+/// How to act.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Mode {
+    /// Training: uniform random actions for the first `random_steps`, then Behavior-π.
+    Explore,
+    /// Evaluation: `tanh(mean)` of the target policy.
+    Deterministic,
+}
+
+/// Whether eq. 6 guidance is in use at `env_step` (CUP and IOB, after `guidance_start`).
+pub fn guidance_active(cfg: &AgentConfig, sources: usize, env_step: u64) -> bool {
+    cfg.algorithm != Algorithm::Sac && sources > 0 && env_step >= cfg.guidance_start
+}
+
+/// The networks and settings one call of Behavior-π reads.
+pub(crate) struct Acting<'a> {
+    pub cfg: &'a AgentConfig,
+    pub actor: &'a Actor,
+    pub critics: Option<&'a Ensemble>,
+    pub alpha: f64,
+    pub sources: &'a [Box<dyn SourcePolicy>],
+    pub device: Device,
+    pub precision: Precision,
+}
+
+impl Acting<'_> {
+    pub fn act(
+        &self,
+        rng: &mut ChaCha8Rng,
+        obs: &[Vec<f64>],
+        mode: Mode,
+        env_step: u64,
+    ) -> Result<Vec<Act>> {
+        let (batch, a) = (obs.len(), self.actor.act_dim);
+        if batch == 0 {
+            return Ok(Vec::new());
+        }
+        let obs_dim = obs[0].len();
+        let flat: Vec<f32> = obs
+            .iter()
+            .flat_map(|o| o.iter().map(|&x| x as f32))
+            .collect();
+        if flat.len() != batch * obs_dim {
+            return Err(AgentError::Invalid(
+                "observations of different sizes in one batch".into(),
+            ));
+        }
+        // Cached with the transition whatever the behaviour (implementation details).
+        let (src_mean, src_log_std) = query_sources(self.sources, &flat, batch)?;
+        let mut out: Vec<Act> = (0..batch)
+            .map(|i| Act {
+                action: Vec::new(),
+                source_mean: src_mean[i].clone(),
+                source_log_std: src_log_std[i].clone(),
+                guided: None,
+            })
+            .collect();
+        if mode == Mode::Explore && env_step < self.cfg.random_steps {
+            for o in out.iter_mut() {
+                o.action = (0..a).map(|_| rng.random_range(-1.0..1.0)).collect();
+            }
+            return Ok(out);
+        }
+        let x = Tensor::from_slice(&flat)
+            .view([batch as i64, obs_dim as i64])
+            .to_device(self.device);
+        let pi = tch::no_grad(|| self.actor.forward(&x));
+        if mode == Mode::Deterministic {
+            let actions = to_vec(&pi.mode())?;
+            for (i, o) in out.iter_mut().enumerate() {
+                o.action = actions[i * a..(i + 1) * a]
+                    .iter()
+                    .map(|&v| v as f64)
+                    .collect();
+            }
+            return Ok(out);
+        }
+        // Algorithm 1 line 1: a coin per state, guidance with probability ε.
+        let epsilon = if guidance_active(self.cfg, self.sources.len(), env_step) {
+            self.cfg.effective_epsilon()
+        } else {
+            0.0
+        };
+        let guided: Vec<bool> = (0..batch)
+            .map(|_| epsilon > 0.0 && rng.random::<f64>() < epsilon)
+            .collect();
+        let mut behaviour = TanhGaussian {
+            mean: pi.mean.copy(),
+            log_std: pi.log_std.copy(),
+        };
+        let rows: Vec<i64> = (0..batch as i64).filter(|&i| guided[i as usize]).collect();
+        if !rows.is_empty() {
+            let critics = self.critics.ok_or_else(|| {
+                AgentError::Invalid(
+                    "Behavior-π needs the critics for ε > 0; load weights that include them".into(),
+                )
+            })?;
+            // Algorithm 1 line 2: eq. 6 at these states with the current critics.
+            let idx = Tensor::from_slice(&rows).to_device(self.device);
+            let n = self.sources.len() as i64;
+            let pick = |v: &[Vec<f32>]| {
+                let data: Vec<f32> = rows
+                    .iter()
+                    .flat_map(|&i| v[i as usize].iter().copied())
+                    .collect();
+                Tensor::from_slice(&data)
+                    .view([rows.len() as i64, n, a as i64])
+                    .permute([1, 0, 2])
+                    .to_device(self.device)
+            };
+            let here = TanhGaussian {
+                mean: pi.mean.index_select(0, &idx),
+                log_std: pi.log_std.index_select(0, &idx),
+            };
+            let cands = guidance::candidate_set(&pick(&src_mean), &pick(&src_log_std), &here);
+            let m = self.cfg.guidance_samples as i64;
+            let noise = normal(rng, &[n + 1, m, rows.len() as i64, a as i64], self.device);
+            let g = guidance::select(
+                critics,
+                &x.index_select(0, &idx),
+                &cands,
+                &noise,
+                self.alpha,
+                self.precision,
+            );
+            let choice: Vec<i64> = Vec::try_from(g.choice.to_device(Device::Cpu))?;
+            for (j, &i) in rows.iter().enumerate() {
+                out[i as usize].guided = Some(choice[j] as usize);
+            }
+            let _ = behaviour.mean.index_copy_(0, &idx, &g.policy.mean);
+            let _ = behaviour.log_std.index_copy_(0, &idx, &g.policy.log_std);
+        }
+        // Algorithm 1 line 7: a_t ~ π_b(·|s_t).
+        let noise = normal(rng, &[batch as i64, a as i64], self.device);
+        let actions = to_vec(&tch::no_grad(|| behaviour.sample(&noise).action))?;
+        for (i, o) in out.iter_mut().enumerate() {
+            o.action = actions[i * a..(i + 1) * a]
+                .iter()
+                .map(|&v| v as f64)
+                .collect();
+        }
+        Ok(out)
+    }
+}
+
+/// Behavior-π for an actor process: its own copy of the target policy and critics, loaded
+/// from broadcast [`Weights`], and its own source policies.
+pub struct BehaviorPolicy {
+    cfg: AgentConfig,
+    actor: Actor,
+    critics: Ensemble,
+    has_critics: bool,
+    alpha: f64,
+    sources: Vec<Box<dyn SourcePolicy>>,
+    device: Device,
+    rng: ChaCha8Rng,
+    version: Option<u64>,
+    precision: Precision,
+}
+
+impl BehaviorPolicy {
+    /// With the learner's seed the networks start equal to the learner's initial ones, so
+    /// an actor can act before the first broadcast arrives.
+    pub fn new(
+        cfg: &AgentConfig,
+        obs_dim: usize,
+        act_dim: usize,
+        sources: Vec<Box<dyn SourcePolicy>>,
+        device: Device,
+        seed: u64,
+    ) -> Result<Self> {
+        crate::learner::check_setup(cfg, obs_dim, act_dim, &sources)?;
+        let mut init = rng_for(seed, stream::INIT);
+        let actor = Actor::new(
+            obs_dim,
+            act_dim,
+            &cfg.actor_hidden,
+            (cfg.log_std_min, cfg.log_std_max),
+            &mut init,
+            device,
+        );
+        let critics = Ensemble::new(
+            cfg.critics,
+            obs_dim,
+            act_dim,
+            &cfg.critic_hidden,
+            &mut init,
+            device,
+        );
+        Ok(Self {
+            cfg: cfg.clone(),
+            actor,
+            critics,
+            has_critics: true,
+            alpha: cfg.init_alpha,
+            sources,
+            device,
+            rng: rng_for(seed, stream::ACT),
+            version: None,
+            precision: Precision::Fp32,
+        })
+    }
+
+    /// Replaces the networks with broadcast weights; refuses a blob of another shape.
+    pub fn load_weights(&mut self, weights: &Weights) -> Result<()> {
+        weights.load_into(
+            &mut self.actor,
+            Some(&mut self.critics),
+            &mut self.alpha,
+            &mut self.has_critics,
+        )?;
+        self.version = Some(weights.version);
+        Ok(())
+    }
+
+    /// The version of the last loaded weights (`None`: still the random initialisation).
+    pub fn version(&self) -> Option<u64> {
+        self.version
+    }
+
+    pub fn set_precision(&mut self, precision: Precision) {
+        self.precision = precision;
+    }
+
+    /// Algorithm 1 at a batch of states; `env_step` gates random steps and guidance.
+    pub fn act(&mut self, obs: &[Vec<f64>], mode: Mode, env_step: u64) -> Result<Vec<Act>> {
+        let acting = Acting {
+            cfg: &self.cfg,
+            actor: &self.actor,
+            critics: self.has_critics.then_some(&self.critics),
+            alpha: self.alpha,
+            sources: &self.sources,
+            device: self.device,
+            precision: self.precision,
+        };
+        acting.act(&mut self.rng, obs, mode, env_step)
+    }
+}

@@ -1,0 +1,128 @@
+//! `iob bench learner`: full IOB updates on random data, timed.
+
+use std::time::Instant;
+
+use iob_config::{AgentConfig, Algorithm};
+use serde::Serialize;
+use tch::Device;
+
+use crate::error::Result;
+use crate::guidance::Precision;
+use crate::learner::Agent;
+use crate::replay::Transition;
+use crate::rng::rng_for;
+use crate::sources::{RandomSource, SourcePolicy};
+
+/// The benchmark's shape and its result.
+#[derive(Debug, Clone, Serialize)]
+pub struct BenchReport {
+    /// Median over the timed iterations.
+    pub updates_per_sec: f64,
+    pub median_ms: f64,
+    pub min_ms: f64,
+    pub max_ms: f64,
+    pub batch: usize,
+    pub hidden: usize,
+    pub critics: usize,
+    pub sources: usize,
+    pub samples: usize,
+    pub iters: usize,
+    pub threads: i32,
+    pub device: String,
+    pub guidance_precision: Precision,
+}
+
+/// Times `iters` IOB updates (after 2 warm-up updates) with guidance on, at the given size:
+/// actor and critics of 3 hidden layers of `hidden`, Meta-World's obs 39 / action 4.
+#[allow(clippy::too_many_arguments)]
+pub fn bench_learner(
+    batch: usize,
+    hidden: usize,
+    critics: usize,
+    sources: usize,
+    samples: usize,
+    device: Device,
+    iters: usize,
+    precision: Precision,
+) -> Result<BenchReport> {
+    let (obs_dim, act_dim) = (39, 4);
+    let cfg = AgentConfig {
+        algorithm: if sources == 0 {
+            Algorithm::Sac
+        } else {
+            Algorithm::Iob
+        },
+        actor_hidden: vec![hidden; 3],
+        critic_hidden: vec![hidden; 3],
+        critics,
+        batch_size: batch,
+        guidance_samples: samples,
+        guidance_start: 0,
+        random_steps: 0,
+        replay_capacity: 4 * batch * critics.max(1),
+        ..AgentConfig::default()
+    };
+    let srcs: Vec<Box<dyn SourcePolicy>> = (0..sources)
+        .map(|_| Box::new(RandomSource::new(obs_dim, act_dim)) as Box<dyn SourcePolicy>)
+        .collect();
+    let mut agent = Agent::new(&cfg, obs_dim, act_dim, srcs, device, 0)?;
+    agent.set_guidance_precision(precision);
+    let mut rng = rng_for(1, 0);
+    use rand::Rng;
+    let vec = |n: usize, rng: &mut rand_chacha::ChaCha8Rng| {
+        (0..n)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect::<Vec<f64>>()
+    };
+    for _ in 0..cfg.replay_capacity {
+        let t = Transition {
+            obs: vec(obs_dim, &mut rng),
+            action: vec(act_dim, &mut rng),
+            reward: rng.random_range(-1.0..0.0),
+            next_obs: vec(obs_dim, &mut rng),
+            terminated: false,
+            truncated: false,
+            source_mean: vec(sources * act_dim, &mut rng)
+                .iter()
+                .map(|&x| x as f32)
+                .collect(),
+            source_log_std: vec(sources * act_dim, &mut rng)
+                .iter()
+                .map(|&x| (x - 1.0) as f32)
+                .collect(),
+        };
+        agent.observe(&t)?;
+    }
+    for _ in 0..2 {
+        agent.update(agent.env_steps())?;
+    }
+    let mut times = Vec::with_capacity(iters);
+    for _ in 0..iters.max(1) {
+        let start = Instant::now();
+        agent.update(agent.env_steps())?;
+        if let Device::Cuda(_) = device {
+            tch::Cuda::synchronize(match device {
+                Device::Cuda(i) => i as i64,
+                _ => 0,
+            });
+        }
+        times.push(start.elapsed().as_secs_f64());
+    }
+    times.sort_by(f64::total_cmp);
+    let median = times[times.len() / 2];
+    Ok(BenchReport {
+        updates_per_sec: 1.0 / median,
+        median_ms: median * 1e3,
+        min_ms: times[0] * 1e3,
+        max_ms: times[times.len() - 1] * 1e3,
+        batch,
+        hidden,
+        critics,
+        sources,
+        samples,
+        iters: times.len(),
+        threads: tch::get_num_threads(),
+        device: format!("{device:?}"),
+        guidance_precision: precision,
+    })
+}

@@ -1,0 +1,479 @@
+//! Checkpoints in safetensors, with a JSON manifest in the file's metadata (`"iob"` key).
+//!
+//! * A full checkpoint holds everything a run needs to continue exactly as if it had not
+//!   stopped: actor, critics, target critics, α, the three Adam states (moments and step),
+//!   the counters, the RNG stream positions and, optionally, the replay buffer.
+//! * An exported actor holds only the policy, for reuse as a source policy.
+//!
+//! Loading checks the format, the obs/action sizes, the architecture and every tensor's
+//! shape first, and says what does not match.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use iob_config::AgentConfig;
+use rand_chacha::ChaCha8Rng;
+use safetensors::tensor::{Dtype, SafeTensors, TensorView};
+use serde::{Deserialize, Serialize};
+use tch::{Device, Tensor};
+
+use crate::adam::Adam;
+use crate::error::{AgentError, Result};
+use crate::learner::Agent;
+use crate::nets::Actor;
+use crate::rng::{RngState, rng_for};
+use crate::sources::to_vec;
+use crate::weights::actor_params_mut;
+
+pub const CHECKPOINT_FORMAT: &str = "iob-checkpoint";
+pub const ACTOR_FORMAT: &str = "iob-actor";
+pub const FORMAT_VERSION: u32 = 1;
+
+/// The JSON manifest stored with every file this module writes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Manifest {
+    pub format: String,
+    pub format_version: u32,
+    pub crate_version: String,
+    pub obs_dim: usize,
+    pub act_dim: usize,
+    pub config: AgentConfig,
+    /// Present in full checkpoints.
+    pub state: Option<StateManifest>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StateManifest {
+    pub seed: u64,
+    pub sources: Vec<String>,
+    pub updates: u64,
+    pub env_steps: u64,
+    pub adam_steps: [u64; 3],
+    pub update_rng: RngState,
+    pub act_rng: RngState,
+    /// `(len, cursor)` when the replay buffer is included.
+    pub replay: Option<(usize, usize)>,
+}
+
+struct Owned {
+    shape: Vec<usize>,
+    bytes: Vec<u8>,
+}
+
+impl safetensors::View for &Owned {
+    fn dtype(&self) -> Dtype {
+        Dtype::F32
+    }
+    fn shape(&self) -> &[usize] {
+        &self.shape
+    }
+    fn data(&self) -> std::borrow::Cow<'_, [u8]> {
+        std::borrow::Cow::Borrowed(&self.bytes)
+    }
+    fn data_len(&self) -> usize {
+        self.bytes.len()
+    }
+}
+
+fn f32_bytes(values: &[f32]) -> Vec<u8> {
+    values.iter().flat_map(|v| v.to_le_bytes()).collect()
+}
+
+fn owned(t: &Tensor) -> Result<Owned> {
+    Ok(Owned {
+        shape: t.size().iter().map(|&s| s as usize).collect(),
+        bytes: f32_bytes(&to_vec(&t.detach())?),
+    })
+}
+
+fn write_file(path: &Path, tensors: &[(String, Owned)], manifest: &Manifest) -> Result<()> {
+    let meta = HashMap::from([(
+        "iob".to_owned(),
+        serde_json::to_string(manifest).expect("a manifest serialises"),
+    )]);
+    let bytes = safetensors::serialize(tensors.iter().map(|(n, t)| (n.as_str(), t)), Some(meta))
+        .map_err(|e| AgentError::Invalid(format!("serialising a checkpoint: {e}")))?;
+    // Write then rename, so a crash never leaves a half-written checkpoint under the name.
+    let tmp = path.with_extension("tmp");
+    let io = |action, source| AgentError::Io {
+        action,
+        path: path.to_owned(),
+        source,
+    };
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(|e| io("create the folder of", e))?;
+    }
+    std::fs::write(&tmp, bytes).map_err(|e| io("write", e))?;
+    std::fs::rename(&tmp, path).map_err(|e| io("rename into", e))
+}
+
+/// A file read into memory with its manifest.
+struct Loaded {
+    path: PathBuf,
+    bytes: Vec<u8>,
+    manifest: Manifest,
+}
+
+fn read_file(path: &Path, expect_format: &'static str) -> Result<Loaded> {
+    let bytes = std::fs::read(path).map_err(|source| AgentError::Io {
+        action: "read",
+        path: path.to_owned(),
+        source,
+    })?;
+    let corrupt = |message: String| AgentError::Corrupt {
+        path: path.to_owned(),
+        kind: expect_format,
+        message,
+    };
+    let (_, meta) = SafeTensors::read_metadata(&bytes)
+        .map_err(|e| corrupt(format!("not a safetensors file ({e})")))?;
+    let json = meta
+        .metadata()
+        .as_ref()
+        .and_then(|m| m.get("iob"))
+        .ok_or_else(|| corrupt("no iob manifest in the safetensors metadata".into()))?;
+    let manifest: Manifest =
+        serde_json::from_str(json).map_err(|e| corrupt(format!("unreadable manifest ({e})")))?;
+    if manifest.format != expect_format
+        && !(expect_format == ACTOR_FORMAT && manifest.format == CHECKPOINT_FORMAT)
+    {
+        return Err(corrupt(format!("it is an `{}` file", manifest.format)));
+    }
+    if manifest.format_version != FORMAT_VERSION {
+        return Err(corrupt(format!(
+            "format version {}, this build reads {FORMAT_VERSION}",
+            manifest.format_version
+        )));
+    }
+    SafeTensors::deserialize(&bytes).map_err(|e| corrupt(format!("damaged tensor data ({e})")))?;
+    Ok(Loaded {
+        path: path.to_owned(),
+        bytes,
+        manifest,
+    })
+}
+
+impl Loaded {
+    fn tensors(&self) -> SafeTensors<'_> {
+        SafeTensors::deserialize(&self.bytes).expect("checked when read")
+    }
+
+    fn mismatch(&self, what: String) -> AgentError {
+        AgentError::Mismatch {
+            path: self.path.clone(),
+            what,
+        }
+    }
+
+    fn view<'a>(
+        &self,
+        st: &'a SafeTensors<'a>,
+        name: &str,
+        shape: &[i64],
+    ) -> Result<TensorView<'a>> {
+        let v = st
+            .tensor(name)
+            .map_err(|_| self.mismatch(format!("tensor `{name}` is missing")))?;
+        let want: Vec<usize> = shape.iter().map(|&s| s as usize).collect();
+        if v.dtype() != Dtype::F32 || v.shape() != want.as_slice() {
+            return Err(self.mismatch(format!(
+                "tensor `{name}` is {:?} {:?}, this agent needs F32 {:?}",
+                v.dtype(),
+                v.shape(),
+                want
+            )));
+        }
+        Ok(v)
+    }
+
+    fn values(&self, st: &SafeTensors<'_>, name: &str, shape: &[i64]) -> Result<Vec<f32>> {
+        let v = self.view(st, name, shape)?;
+        Ok(v.data()
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes")))
+            .collect())
+    }
+
+    fn check_dims(&self, obs_dim: usize, act_dim: usize) -> Result<()> {
+        let m = &self.manifest;
+        if m.obs_dim != obs_dim || m.act_dim != act_dim {
+            return Err(self.mismatch(format!(
+                "it was written for observations of size {} and actions of size {}, this task has {obs_dim} and {act_dim}",
+                m.obs_dim, m.act_dim
+            )));
+        }
+        Ok(())
+    }
+
+    /// Checks every `(name, tensor)` exists with the right shape, then copies them in.
+    fn load_tensors(&self, named: Vec<(String, &mut Tensor)>) -> Result<()> {
+        let st = self.tensors();
+        let mut values = Vec::with_capacity(named.len());
+        for (name, t) in &named {
+            values.push(self.values(&st, name, &t.size())?);
+        }
+        for ((_, t), v) in named.into_iter().zip(values) {
+            let src = Tensor::from_slice(&v)
+                .view(t.size().as_slice())
+                .to_device(t.device());
+            tch::no_grad(|| t.copy_(&src));
+        }
+        Ok(())
+    }
+}
+
+/// Reads the manifest of a checkpoint or exported actor (e.g. to rebuild the agent's config
+/// before resuming).
+pub fn read_manifest(path: &Path) -> Result<Manifest> {
+    let bytes = std::fs::read(path).map_err(|source| AgentError::Io {
+        action: "read",
+        path: path.to_owned(),
+        source,
+    })?;
+    let corrupt = |message: String| AgentError::Corrupt {
+        path: path.to_owned(),
+        kind: CHECKPOINT_FORMAT,
+        message,
+    };
+    let (_, meta) = SafeTensors::read_metadata(&bytes)
+        .map_err(|e| corrupt(format!("not a safetensors file ({e})")))?;
+    let json = meta
+        .metadata()
+        .as_ref()
+        .and_then(|m| m.get("iob"))
+        .ok_or_else(|| corrupt("no iob manifest".into()))?;
+    serde_json::from_str(json).map_err(|e| corrupt(format!("unreadable manifest ({e})")))
+}
+
+fn actor_tensors(actor: &Actor) -> Result<Vec<(String, Owned)>> {
+    actor
+        .named_params()
+        .into_iter()
+        .map(|(n, t)| Ok((n, owned(t)?)))
+        .collect()
+}
+
+fn named_mut_actor(actor: &mut Actor) -> Vec<(String, &mut Tensor)> {
+    let names: Vec<String> = actor.named_params().into_iter().map(|(n, _)| n).collect();
+    names.into_iter().zip(actor_params_mut(actor)).collect()
+}
+
+fn adam_tensors(prefix: &str, opt: &Adam, out: &mut Vec<(String, Owned)>) -> Result<()> {
+    for (i, (m, v)) in opt.moments().enumerate() {
+        out.push((format!("{prefix}.m.{i}"), owned(m)?));
+        out.push((format!("{prefix}.v.{i}"), owned(v)?));
+    }
+    Ok(())
+}
+
+fn adam_named<'a>(prefix: &str, opt: &'a mut Adam) -> Vec<(String, &'a mut Tensor)> {
+    let mut out: Vec<(String, &mut Tensor)> = Vec::new();
+    for (i, (m, v)) in opt.m.iter_mut().zip(opt.v.iter_mut()).enumerate() {
+        out.push((format!("{prefix}.m.{i}"), m));
+        out.push((format!("{prefix}.v.{i}"), v));
+    }
+    out
+}
+
+fn architecture(cfg: &AgentConfig) -> (Vec<usize>, Vec<usize>, usize) {
+    (
+        cfg.actor_hidden.clone(),
+        cfg.critic_hidden.clone(),
+        cfg.critics,
+    )
+}
+
+impl Agent {
+    /// Writes a full checkpoint; `include_replay` also stores the replay buffer, which
+    /// makes the resumed run continue exactly.
+    pub fn save_checkpoint(&self, path: &Path, include_replay: bool) -> Result<()> {
+        let mut tensors = actor_tensors(&self.actor)?;
+        for (n, t) in self
+            .critics
+            .named_params("critic")
+            .into_iter()
+            .chain(self.targets.named_params("target"))
+        {
+            tensors.push((n, owned(t)?));
+        }
+        tensors.push(("log_alpha".into(), owned(&self.log_alpha)?));
+        adam_tensors("adam.actor", &self.actor_opt, &mut tensors)?;
+        adam_tensors("adam.critic", &self.critic_opt, &mut tensors)?;
+        adam_tensors("adam.alpha", &self.alpha_opt, &mut tensors)?;
+        let replay = if include_replay {
+            for (name, col, width) in self.replay.columns() {
+                let rows = col.len() / width.max(1);
+                tensors.push((
+                    format!("replay.{name}"),
+                    Owned {
+                        shape: vec![rows, width],
+                        bytes: f32_bytes(col),
+                    },
+                ));
+            }
+            Some((self.replay.len(), self.replay.cursor()))
+        } else {
+            None
+        };
+        let (update_rng, act_rng) = self.rng_states();
+        let manifest = Manifest {
+            format: CHECKPOINT_FORMAT.into(),
+            format_version: FORMAT_VERSION,
+            crate_version: env!("CARGO_PKG_VERSION").into(),
+            obs_dim: self.obs_dim,
+            act_dim: self.act_dim,
+            config: self.cfg.clone(),
+            state: Some(StateManifest {
+                seed: self.seed,
+                sources: self.source_names(),
+                updates: self.updates,
+                env_steps: self.env_steps,
+                adam_steps: [
+                    self.actor_opt.step,
+                    self.critic_opt.step,
+                    self.alpha_opt.step,
+                ],
+                update_rng: RngState::of(update_rng),
+                act_rng: RngState::of(act_rng),
+                replay,
+            }),
+        };
+        write_file(path, &tensors, &manifest)
+    }
+
+    /// Restores a full checkpoint into this agent (built with the same config, sizes and
+    /// sources). Nothing is changed unless everything matches.
+    pub fn load_checkpoint(&mut self, path: &Path) -> Result<()> {
+        let f = read_file(path, CHECKPOINT_FORMAT)?;
+        if f.manifest.format != CHECKPOINT_FORMAT {
+            return Err(f.mismatch(format!(
+                "it is an `{}` file, not a full checkpoint",
+                f.manifest.format
+            )));
+        }
+        f.check_dims(self.obs_dim, self.act_dim)?;
+        if architecture(&f.manifest.config) != architecture(&self.cfg) {
+            let (a, c, k) = architecture(&f.manifest.config);
+            return Err(f.mismatch(format!(
+                "it has actor {a:?}, critics {c:?} x {k}; this agent has actor {:?}, critics {:?} x {}",
+                self.cfg.actor_hidden, self.cfg.critic_hidden, self.cfg.critics
+            )));
+        }
+        let state = f
+            .manifest
+            .state
+            .clone()
+            .ok_or_else(|| f.mismatch("it has no training state".into()))?;
+        if state.sources.len() != self.sources.len() {
+            return Err(f.mismatch(format!(
+                "it was trained with {} source policies ({:?}), this agent has {} ({:?})",
+                state.sources.len(),
+                state.sources,
+                self.sources.len(),
+                self.source_names()
+            )));
+        }
+        if f.manifest.config != self.cfg {
+            tracing::warn!(path = %path.display(), "resuming with hyper-parameters that differ from the checkpoint's");
+        }
+        let restore_rng = |r: &RngState| -> Result<ChaCha8Rng> {
+            r.restore().ok_or_else(|| AgentError::Corrupt {
+                path: path.to_owned(),
+                kind: CHECKPOINT_FORMAT,
+                message: "bad RNG state".into(),
+            })
+        };
+        let (update_rng, act_rng) = (
+            restore_rng(&state.update_rng)?,
+            restore_rng(&state.act_rng)?,
+        );
+        // Validate everything before touching any tensor.
+        let mut replay = self.replay.clone();
+        if let Some((len, cursor)) = state.replay {
+            let st = f.tensors();
+            let widths: Vec<(&str, usize)> =
+                replay.columns().iter().map(|(n, _, w)| (*n, *w)).collect();
+            let mut cols = HashMap::new();
+            for (name, width) in widths {
+                let key = format!("replay.{name}");
+                let rows = st
+                    .tensor(&key)
+                    .map(|v| v.shape().first().copied().unwrap_or(0))
+                    .unwrap_or(0);
+                cols.insert(
+                    name.to_owned(),
+                    f.values(&st, &key, &[rows as i64, width as i64])?,
+                );
+            }
+            replay
+                .restore(len, cursor, |n| cols.remove(n))
+                .map_err(|m| f.mismatch(m))?;
+        }
+        let mut named = named_mut_actor(&mut self.actor);
+        let critic_names: Vec<String> = self
+            .critics
+            .named_params("critic")
+            .into_iter()
+            .map(|(n, _)| n)
+            .collect();
+        named.extend(critic_names.into_iter().zip(self.critics.params_mut()));
+        let target_names: Vec<String> = self
+            .targets
+            .named_params("target")
+            .into_iter()
+            .map(|(n, _)| n)
+            .collect();
+        named.extend(target_names.into_iter().zip(self.targets.params_mut()));
+        named.push(("log_alpha".into(), &mut self.log_alpha));
+        named.extend(adam_named("adam.actor", &mut self.actor_opt));
+        named.extend(adam_named("adam.critic", &mut self.critic_opt));
+        named.extend(adam_named("adam.alpha", &mut self.alpha_opt));
+        f.load_tensors(named)?;
+        self.actor_opt.step = state.adam_steps[0];
+        self.critic_opt.step = state.adam_steps[1];
+        self.alpha_opt.step = state.adam_steps[2];
+        self.updates = state.updates;
+        self.env_steps = state.env_steps;
+        self.update_rng = update_rng;
+        self.act_rng = act_rng;
+        self.seed = state.seed;
+        if state.replay.is_some() {
+            self.replay = replay;
+        }
+        Ok(())
+    }
+
+    /// Writes the actor alone, for use as a source policy ([`crate::ActorSource`]).
+    pub fn export_actor(&self, path: &Path) -> Result<()> {
+        let manifest = Manifest {
+            format: ACTOR_FORMAT.into(),
+            format_version: FORMAT_VERSION,
+            crate_version: env!("CARGO_PKG_VERSION").into(),
+            obs_dim: self.obs_dim,
+            act_dim: self.act_dim,
+            config: self.cfg.clone(),
+            state: None,
+        };
+        write_file(path, &actor_tensors(&self.actor)?, &manifest)
+    }
+}
+
+/// Loads the actor of an exported actor file (or of a full checkpoint).
+pub fn load_actor(path: &Path, obs_dim: usize, act_dim: usize, device: Device) -> Result<Actor> {
+    let f = read_file(path, ACTOR_FORMAT)?;
+    f.check_dims(obs_dim, act_dim)?;
+    let cfg = &f.manifest.config;
+    let mut actor = Actor::new(
+        obs_dim,
+        act_dim,
+        &cfg.actor_hidden,
+        (cfg.log_std_min, cfg.log_std_max),
+        &mut rng_for(0, 0),
+        device,
+    );
+    f.load_tensors(named_mut_actor(&mut actor))?;
+    for p in actor_params_mut(&mut actor) {
+        let _ = p.requires_grad_(false);
+    }
+    Ok(actor)
+}

@@ -1,0 +1,201 @@
+//! Guidance-policy selection (eq. 5, eq. 6). At each state the candidates are the n source
+//! policies and the current target policy; each is scored by a Monte-Carlo estimate of
+//! `E_{a~π(·|s)}[min_k Q_θk(s, a) - α log π(a|s)]` with M sampled actions, and the best one
+//! is the guidance policy π_g(·|s). No gradients flow through the selection.
+
+use serde::{Deserialize, Serialize};
+use tch::{Kind, Tensor};
+
+use crate::ensemble::Ensemble;
+use crate::policy::TanhGaussian;
+
+/// Arithmetic used for the critic forward of the guidance scores. `Bf16` runs the
+/// no-grad scoring matmuls in bfloat16 (AMX on recent Xeons); scores are compared in f32.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Precision {
+    #[default]
+    Fp32,
+    Bf16,
+}
+
+impl std::str::FromStr for Precision {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "fp32" | "f32" => Ok(Self::Fp32),
+            "bf16" => Ok(Self::Bf16),
+            other => Err(format!(
+                "unknown precision `{other}` (expected fp32 or bf16)"
+            )),
+        }
+    }
+}
+
+/// The candidate set Π^s of eq. 5 at a batch of states: `[C, B, A]` with the sources first
+/// (`C = n + 1`) and the target policy last.
+pub fn candidate_set(
+    source_mean: &Tensor,
+    source_log_std: &Tensor,
+    target: &TanhGaussian,
+) -> TanhGaussian {
+    TanhGaussian {
+        mean: Tensor::cat(&[source_mean, &target.mean.detach().unsqueeze(0)], 0),
+        log_std: Tensor::cat(&[source_log_std, &target.log_std.detach().unsqueeze(0)], 0),
+    }
+}
+
+/// The guidance policy π_g at each state.
+#[derive(Debug)]
+pub struct Guidance {
+    /// Index of the chosen candidate per state, `[B]` (int64; `n` = the target policy).
+    pub choice: Tensor,
+    /// π_g(·|s) as pre-tanh Gaussians `[B, A]`.
+    pub policy: TanhGaussian,
+}
+
+/// Scores of eq. 6, `[C, B]`: `mean_m [min_k Q_θk(s, a_m) - α log π(a_m|s)]`, `a_m ~ π(·|s)`,
+/// with `noise [C, M, B, A]` standard normal. All `C · M · B` actions go through the K
+/// critics in one batched forward; the state part of the first layer is computed once.
+pub fn scores(
+    critics: &Ensemble,
+    obs: &Tensor,
+    candidates: &TanhGaussian,
+    noise: &Tensor,
+    alpha: f64,
+    precision: Precision,
+) -> Tensor {
+    tch::no_grad(|| {
+        let (c, m, b, a) = {
+            let s = noise.size();
+            (s[0], s[1], s[2], s[3])
+        };
+        let per_sample = TanhGaussian {
+            mean: candidates.mean.unsqueeze(1),
+            log_std: candidates.log_std.unsqueeze(1),
+        };
+        let sample = per_sample.sample(noise);
+        let actions = sample.action.view([c * m, b, a]);
+        let q = match precision {
+            Precision::Fp32 => critics.forward_shared(&critics.state_part(obs), &actions),
+            Precision::Bf16 => {
+                let low = critics.to_kind(Kind::BFloat16);
+                low.forward_shared(&low.state_part(obs), &actions)
+                    .to_kind(Kind::Float)
+            }
+        };
+        let q_min = q.amin(0, false).view([c, m, b]);
+        (q_min - sample.log_prob * alpha).mean_dim(1, false, Kind::Float)
+    })
+}
+
+/// π_g(·|s) = argmax over the candidates of the eq. 6 scores.
+pub fn select(
+    critics: &Ensemble,
+    obs: &Tensor,
+    candidates: &TanhGaussian,
+    noise: &Tensor,
+    alpha: f64,
+    precision: Precision,
+) -> Guidance {
+    let score = scores(critics, obs, candidates, noise, alpha, precision);
+    gather(candidates, score.argmax(0, false))
+}
+
+/// The chosen candidate's Gaussian at each state.
+pub fn gather(candidates: &TanhGaussian, choice: Tensor) -> Guidance {
+    let size = candidates.mean.size();
+    let index = choice
+        .view([1, size[1], 1])
+        .expand([1, size[1], size[2]], false);
+    let pick = |t: &Tensor| t.gather(0, &index, false).squeeze_dim(0);
+    Guidance {
+        policy: TanhGaussian {
+            mean: pick(&candidates.mean),
+            log_std: pick(&candidates.log_std),
+        },
+        choice,
+    }
+}
+
+/// Fraction of states whose guidance was each candidate (Figure 5).
+pub fn selection_fractions(choice: &Tensor, candidates: usize) -> Vec<f64> {
+    let counts: Vec<i64> = Vec::try_from(
+        choice
+            .to_device(tch::Device::Cpu)
+            .bincount::<Tensor>(None, candidates as i64),
+    )
+    .expect("bincount is int64");
+    let total = choice.numel().max(1) as f64;
+    counts.iter().map(|&c| c as f64 / total).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use tch::Device;
+
+    use super::*;
+    use crate::rng::{normal, rng_for};
+
+    /// Two members with `Q(s, a) = a` and `Q(s, a) = a + 1` (so `min_k Q = a`), built from
+    /// ReLU units: `h = [relu(a), relu(-a)]`, `Q = h_0 - h_1 (+ 1)`.
+    fn known_q() -> Ensemble {
+        let mut q = Ensemble::new(2, 1, 1, &[2, 2], &mut rng_for(0, 0), Device::Cpu);
+        let values: Vec<Vec<f32>> = vec![
+            vec![0.0; 4],                                 // w_state [2, 1, 2]
+            vec![1.0, -1.0, 1.0, -1.0],                   // w_action [2, 1, 2]
+            vec![0.0; 4],                                 // b_first [2, 1, 2]
+            vec![1.0, 0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 1.0], // identity [2, 2, 2]
+            vec![0.0; 4],                                 // bias [2, 1, 2]
+            vec![1.0, -1.0, 1.0, -1.0],                   // out [2, 2, 1]
+            vec![0.0, 1.0],                               // out bias [2, 1, 1]
+        ];
+        for (p, v) in q.params_mut().into_iter().zip(values) {
+            let shape = p.size();
+            tch::no_grad(|| p.copy_(&Tensor::from_slice(&v).view(shape.as_slice())));
+        }
+        q
+    }
+
+    fn gaussians(mean: &[f32], log_std: &[f32]) -> TanhGaussian {
+        // 3 candidates x 4 states x 1 action dimension.
+        TanhGaussian {
+            mean: Tensor::from_slice(mean).view([3, 4, 1]),
+            log_std: Tensor::from_slice(log_std).view([3, 4, 1]),
+        }
+    }
+
+    #[test]
+    fn guidance_picks_the_candidate_a_known_q_prefers() {
+        let q = known_q();
+        let obs = Tensor::zeros([4, 1], (Kind::Float, Device::Cpu));
+        // State 0: source 0 pushes a -> +1 (best under Q = a). State 1: source 1 does.
+        // State 2: both sources push to -1, the target policy stays at 0 (best).
+        // State 3: all means 0; with a large α the widest (highest-entropy) one wins: source 0.
+        let cands = gaussians(
+            &[
+                2.0, -2.0, -2.0, 0.0, /* source 1 */ -2.0, 2.0, -2.0, 0.0,
+                /* target */ 0.0, 0.0, 0.0, 0.0,
+            ],
+            &[
+                -3.0, -3.0, -3.0, -0.5, -3.0, -3.0, -3.0, -3.0, -3.0, -3.0, -3.0, -1.5,
+            ],
+        );
+        let noise = normal(&mut rng_for(1, 0), &[3, 200, 4, 1], Device::Cpu);
+        let greedy = select(&q, &obs, &cands, &noise, 0.0, Precision::Fp32);
+        let choice: Vec<i64> = Vec::try_from(&greedy.choice).unwrap();
+        assert_eq!(&choice[..3], &[0, 1, 2]);
+        let entropic = select(&q, &obs, &cands, &noise, 10.0, Precision::Fp32);
+        assert_eq!(entropic.choice.int64_value(&[3]), 0);
+        // π_g is the chosen candidate's Gaussian, state by state.
+        let mean: Vec<f32> = Vec::try_from(greedy.policy.mean.view([-1])).unwrap();
+        assert_eq!(&mean[..3], &[2.0, 2.0, 0.0]);
+        assert_eq!(
+            selection_fractions(&greedy.choice, 3).iter().sum::<f64>(),
+            1.0
+        );
+        // bf16 scoring agrees on these clear-cut states.
+        let low = select(&q, &obs, &cands, &noise, 0.0, Precision::Bf16);
+        assert_eq!(Vec::<i64>::try_from(&low.choice).unwrap()[..3], [0, 1, 2]);
+    }
+}

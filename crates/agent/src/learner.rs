@@ -1,0 +1,429 @@
+//! The learner: SAC with a K-critic ensemble (eq. 2, eq. 8), plus IOB's guidance
+//! regularisation (eq. 6, eq. 7), one gradient step at a time (Algorithm 2, lines 12-21).
+
+use iob_config::{AgentConfig, Algorithm};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use tch::{Device, Kind, Tensor};
+
+use crate::adam::Adam;
+use crate::behavior::{Act, Acting, Mode, guidance_active};
+use crate::ensemble::Ensemble;
+use crate::error::{AgentError, Result};
+use crate::guidance::{self, Precision};
+use crate::nets::Actor;
+use crate::replay::{ReplayBuffer, Transition};
+use crate::rng::{normal, rng_for, stream};
+use crate::sources::{SourceOutput, SourcePolicy, to_vec};
+use crate::weights::{Weights, actor_params_mut};
+
+/// What one `update()` did (logged per update; `guidance_fractions` is Figure 5's data).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct UpdateMetrics {
+    /// Updates done so far, this one included.
+    pub update: u64,
+    /// Mean over the K members of each member's TD mean squared error.
+    pub critic_loss: f64,
+    /// eq. 7: SAC actor loss + β · KL.
+    pub actor_loss: f64,
+    /// SAC's `E[α log π - min_k Q]` alone.
+    pub sac_actor_loss: f64,
+    /// `E_s[KL(π_tar || π_g)]`, when guidance is active.
+    pub kl: Option<f64>,
+    pub alpha: f64,
+    pub alpha_loss: f64,
+    /// `-E[log π(a|s)]` on the actor minibatch.
+    pub entropy: f64,
+    /// Statistics of `Q_θk(s, a)` on the critics' minibatches, all members.
+    pub q_mean: f64,
+    pub q_min: f64,
+    pub q_max: f64,
+    /// Mean TD target `r + γ (1 - term) V̄(s')`.
+    pub target_mean: f64,
+    /// Fraction of actor-minibatch states whose guidance was each candidate: sources in
+    /// order, then the target policy; empty while guidance is off.
+    pub guidance_fractions: Vec<f64>,
+}
+
+/// The whole learning state of one run.
+pub struct Agent {
+    pub(crate) cfg: AgentConfig,
+    pub(crate) obs_dim: usize,
+    pub(crate) act_dim: usize,
+    pub(crate) device: Device,
+    pub(crate) seed: u64,
+    pub(crate) actor: Actor,
+    pub(crate) critics: Ensemble,
+    pub(crate) targets: Ensemble,
+    pub(crate) log_alpha: Tensor,
+    pub(crate) actor_opt: Adam,
+    pub(crate) critic_opt: Adam,
+    pub(crate) alpha_opt: Adam,
+    pub(crate) sources: Vec<Box<dyn SourcePolicy>>,
+    pub(crate) replay: ReplayBuffer,
+    pub(crate) update_rng: ChaCha8Rng,
+    pub(crate) act_rng: ChaCha8Rng,
+    pub(crate) updates: u64,
+    pub(crate) env_steps: u64,
+    pub(crate) precision: Precision,
+}
+
+/// Checks that the config, the sizes and the sources fit together.
+pub(crate) fn check_setup(
+    cfg: &AgentConfig,
+    obs_dim: usize,
+    act_dim: usize,
+    sources: &[Box<dyn SourcePolicy>],
+) -> Result<()> {
+    if obs_dim == 0 || act_dim == 0 {
+        return Err(AgentError::Invalid(format!(
+            "obs_dim {obs_dim} and act_dim {act_dim} must be positive"
+        )));
+    }
+    match (cfg.algorithm, sources.is_empty()) {
+        (Algorithm::Sac, false) => {
+            return Err(AgentError::Invalid(
+                "SAC reuses no policies: pass no sources".into(),
+            ));
+        }
+        (Algorithm::Cup | Algorithm::Iob, true) => {
+            return Err(AgentError::Invalid(
+                "CUP and IOB need at least one source policy".into(),
+            ));
+        }
+        _ => {}
+    }
+    if let Some(s) = sources
+        .iter()
+        .find(|s| s.action_dim() != act_dim || s.obs_dim() != obs_dim)
+    {
+        return Err(AgentError::Source {
+            name: s.name().to_owned(),
+            message: format!(
+                "takes observations of size {} and acts in {} dimensions, the task has {obs_dim} and {act_dim}",
+                s.obs_dim(),
+                s.action_dim()
+            ),
+        });
+    }
+    if cfg.critics == 0
+        || cfg.batch_size == 0
+        || cfg.guidance_samples == 0
+        || cfg.actor_hidden.is_empty()
+        || cfg.critic_hidden.is_empty()
+    {
+        return Err(AgentError::Invalid(
+            "critics, batch_size, guidance_samples and hidden sizes must be positive".into(),
+        ));
+    }
+    Ok(())
+}
+
+impl Agent {
+    /// A fresh agent (Algorithm 2, lines 2-4). All initial weights come from `seed`.
+    pub fn new(
+        cfg: &AgentConfig,
+        obs_dim: usize,
+        act_dim: usize,
+        sources: Vec<Box<dyn SourcePolicy>>,
+        device: Device,
+        seed: u64,
+    ) -> Result<Self> {
+        check_setup(cfg, obs_dim, act_dim, &sources)?;
+        let mut init = rng_for(seed, stream::INIT);
+        let actor = Actor::new(
+            obs_dim,
+            act_dim,
+            &cfg.actor_hidden,
+            (cfg.log_std_min, cfg.log_std_max),
+            &mut init,
+            device,
+        );
+        // Each Q_θk is drawn independently; Q_θ̄k ← Q_θk (line 3).
+        let critics = Ensemble::new(
+            cfg.critics,
+            obs_dim,
+            act_dim,
+            &cfg.critic_hidden,
+            &mut init,
+            device,
+        );
+        let targets = critics.deep_copy();
+        let log_alpha = Tensor::from_slice(&[cfg.init_alpha.ln() as f32])
+            .to_device(device)
+            .set_requires_grad(true);
+        let lr = cfg.learning_rate;
+        Ok(Self {
+            actor_opt: Adam::new(&actor.params(), lr),
+            critic_opt: Adam::new(&critics.params(), lr),
+            alpha_opt: Adam::new(&[&log_alpha], lr),
+            replay: ReplayBuffer::new(cfg.replay_capacity, obs_dim, act_dim, sources.len()),
+            cfg: cfg.clone(),
+            obs_dim,
+            act_dim,
+            device,
+            seed,
+            actor,
+            critics,
+            targets,
+            log_alpha,
+            sources,
+            update_rng: rng_for(seed, stream::UPDATE),
+            act_rng: rng_for(seed, stream::ACT),
+            updates: 0,
+            env_steps: 0,
+            precision: Precision::Fp32,
+        })
+    }
+
+    pub fn config(&self) -> &AgentConfig {
+        &self.cfg
+    }
+    pub fn obs_dim(&self) -> usize {
+        self.obs_dim
+    }
+    pub fn act_dim(&self) -> usize {
+        self.act_dim
+    }
+    pub fn device(&self) -> Device {
+        self.device
+    }
+    /// Gradient updates done.
+    pub fn updates(&self) -> u64 {
+        self.updates
+    }
+    /// Transitions observed.
+    pub fn env_steps(&self) -> u64 {
+        self.env_steps
+    }
+    pub fn replay(&self) -> &ReplayBuffer {
+        &self.replay
+    }
+    pub fn source_names(&self) -> Vec<String> {
+        self.sources.iter().map(|s| s.name().to_owned()).collect()
+    }
+    pub fn alpha(&self) -> f64 {
+        self.log_alpha.double_value(&[0]).exp()
+    }
+    /// Precision of the no-grad guidance scoring (fp32 by default).
+    pub fn set_guidance_precision(&mut self, precision: Precision) {
+        self.precision = precision;
+    }
+
+    /// The target entropy H̄: the configured value, or −|A|.
+    pub fn target_entropy(&self) -> f64 {
+        self.cfg.target_entropy.unwrap_or(-(self.act_dim as f64))
+    }
+
+    /// Whether `update()` has data: a full batch and the random-action phase over.
+    pub fn ready_to_update(&self) -> bool {
+        self.replay.len() >= self.cfg.batch_size && self.env_steps >= self.cfg.random_steps
+    }
+
+    /// Acts at a batch of states (Behavior-π in `Explore` mode, Algorithm 1), gated by the
+    /// agent's own count of observed transitions. Returns what to cache with each transition.
+    pub fn act_batch(&mut self, obs: &[Vec<f64>], mode: Mode) -> Result<Vec<Act>> {
+        let acting = Acting {
+            cfg: &self.cfg,
+            actor: &self.actor,
+            critics: Some(&self.critics),
+            alpha: self.alpha(),
+            sources: &self.sources,
+            device: self.device,
+            precision: self.precision,
+        };
+        acting.act(&mut self.act_rng, obs, mode, self.env_steps)
+    }
+
+    /// The target policy's pre-tanh mean and log-std at a batch of states (row-major).
+    pub fn policy_at(&self, obs: &[Vec<f64>]) -> Result<SourceOutput> {
+        let flat: Vec<f32> = obs
+            .iter()
+            .flat_map(|o| o.iter().map(|&x| x as f32))
+            .collect();
+        if flat.len() != obs.len() * self.obs_dim {
+            return Err(AgentError::Invalid(format!(
+                "observations must have {} values each",
+                self.obs_dim
+            )));
+        }
+        let x = Tensor::from_slice(&flat)
+            .view([obs.len() as i64, self.obs_dim as i64])
+            .to_device(self.device);
+        let d = tch::no_grad(|| self.actor.forward(&x));
+        Ok(SourceOutput {
+            mean: to_vec(&d.mean)?,
+            log_std: to_vec(&d.log_std)?,
+        })
+    }
+
+    pub fn act(&mut self, obs: &[f64], mode: Mode) -> Result<Act> {
+        Ok(self.act_batch(&[obs.to_vec()], mode)?.remove(0))
+    }
+
+    /// Stores a transition (Algorithm 2 line 9) and counts an environment step.
+    pub fn observe(&mut self, transition: &Transition) -> Result<()> {
+        self.replay.push(transition)?;
+        self.env_steps += 1;
+        Ok(())
+    }
+
+    /// One gradient step (Algorithm 2 lines 13-20); `env_step` gates the guidance.
+    pub fn update(&mut self, env_step: u64) -> Result<UpdateMetrics> {
+        if self.replay.is_empty() {
+            return Err(AgentError::Invalid(
+                "update() called with an empty replay buffer".into(),
+            ));
+        }
+        let (k, b, a) = (
+            self.cfg.critics as i64,
+            self.cfg.batch_size as i64,
+            self.act_dim as i64,
+        );
+        let d = self.obs_dim as i64;
+        let (gamma, alpha) = (self.cfg.gamma, self.alpha());
+        let dev = self.device;
+
+        // Line 13: K minibatches, one per critic.
+        let cb = self
+            .replay
+            .sample((k * b) as usize, &mut self.update_rng, dev);
+        let next_noise = normal(&mut self.update_rng, &[k * b, a], dev);
+        // y = r + γ (1 - terminated) (min_k Q_θ̄k(s', a') - α log π(a'|s')), a' ~ π(·|s').
+        // Truncated transitions are not terminal and bootstrap.
+        let target = tch::no_grad(|| {
+            let next = self.actor.forward(&cb.next_obs).sample(&next_noise);
+            let q_next = self.targets.forward_shared(
+                &self.targets.state_part(&cb.next_obs),
+                &next.action.unsqueeze(0),
+            );
+            let v_next = q_next.amin(0, false).view([-1]) - next.log_prob * alpha;
+            let not_done = cb.terminated.ones_like() - &cb.terminated;
+            (&cb.reward + not_done * v_next * gamma).view([k, b])
+        });
+        let q = self
+            .critics
+            .forward_each(&cb.obs.view([k, b, d]), &cb.action.view([k, b, a]));
+        // Member k's loss depends only on θ_k, so the sum trains them independently.
+        let per_member = (&q - &target).square().mean_dim(1, false, Kind::Float);
+        let critic_loss = per_member.sum(Kind::Float);
+        let grads = Tensor::run_backward(&[&critic_loss], &self.critics.params(), false, false);
+        self.critic_opt.step(&mut self.critics.params_mut(), &grads);
+        // Line 14: Polyak averaging of every target critic.
+        self.targets.polyak_from(&self.critics, self.cfg.tau);
+
+        // Line 15: a minibatch for π_tar and α.
+        let ab = self.replay.sample(b as usize, &mut self.update_rng, dev);
+        let pi = self.actor.forward(&ab.obs);
+        let noise = normal(&mut self.update_rng, &[b, a], dev);
+        let sample = pi.sample(&noise);
+        let frozen = self.critics.detached();
+        let q_pi = frozen
+            .forward_shared(&frozen.state_part(&ab.obs), &sample.action.unsqueeze(0))
+            .amin(0, false)
+            .view([-1]);
+        let sac_loss = (&sample.log_prob * alpha - q_pi).mean(Kind::Float);
+
+        // Lines 16-17: candidates Π^s (eq. 5) from the cached source outputs and the target
+        // policy; π_g by eq. 6 with the critics just updated. The hard copy π̄_tar of the
+        // target policy is synchronised after every actor update (line 20), so at this
+        // point it equals π_tar: we use π_tar's own (detached) outputs as that candidate
+        // instead of storing a second network.
+        let mut fractions = Vec::new();
+        let mut kl_value = None;
+        let mut actor_loss = sac_loss.shallow_clone();
+        if guidance_active(&self.cfg, self.sources.len(), env_step) {
+            let cands = guidance::candidate_set(&ab.source_mean, &ab.source_log_std, &pi);
+            let c = self.sources.len() as i64 + 1;
+            let m = self.cfg.guidance_samples as i64;
+            let g_noise = normal(&mut self.update_rng, &[c, m, b, a], dev);
+            let g = guidance::select(
+                &self.critics,
+                &ab.obs,
+                &cands,
+                &g_noise,
+                alpha,
+                self.precision,
+            );
+            fractions = guidance::selection_fractions(&g.choice, c as usize);
+            // eq. 7: L_actor + β E_s[KL(π_tar(·|s) || π_g(·|s))].
+            let kl = pi.kl(&g.policy).mean(Kind::Float);
+            kl_value = Some(kl.double_value(&[]));
+            actor_loss = actor_loss + kl * self.cfg.beta;
+        }
+        // Line 18.
+        let actor_grads = Tensor::run_backward(&[&actor_loss], &self.actor.params(), false, false);
+        self.actor_opt
+            .step(&mut actor_params_mut(&mut self.actor), &actor_grads);
+        // Line 19: L_entropy(α) = E[-α log π(a|s) - α H̄] (eq. 2), α = exp(log α).
+        let log_prob = sample.log_prob.detach();
+        let alpha_loss =
+            (self.log_alpha.exp() * (-&log_prob - self.target_entropy())).mean(Kind::Float);
+        let alpha_grad = Tensor::run_backward(&[&alpha_loss], &[&self.log_alpha], false, false);
+        self.alpha_opt.step(&mut [&mut self.log_alpha], &alpha_grad);
+        // Line 20 is implicit: the target-policy candidate is read from π_tar itself.
+        self.updates += 1;
+
+        let qd = q.detach();
+        Ok(UpdateMetrics {
+            update: self.updates,
+            critic_loss: per_member.mean(Kind::Float).double_value(&[]),
+            actor_loss: actor_loss.double_value(&[]),
+            sac_actor_loss: sac_loss.double_value(&[]),
+            kl: kl_value,
+            alpha: self.alpha(),
+            alpha_loss: alpha_loss.double_value(&[]),
+            entropy: -log_prob.mean(Kind::Float).double_value(&[]),
+            q_mean: qd.mean(Kind::Float).double_value(&[]),
+            q_min: qd.min().double_value(&[]),
+            q_max: qd.max().double_value(&[]),
+            target_mean: target.mean(Kind::Float).double_value(&[]),
+            guidance_fractions: fractions,
+        })
+    }
+
+    /// The weights actor processes need: actor, α, and for ε > 0 the critics (Algorithm 1
+    /// scores candidates with them). Versioned by the update count.
+    pub fn weights(&self) -> Result<Weights> {
+        let mut named = self.actor.named_params();
+        if self.cfg.effective_epsilon() > 0.0 {
+            named.extend(self.critics.named_params("critic"));
+        }
+        named.push(("log_alpha".into(), &self.log_alpha));
+        Weights::collect(self.updates, &named)
+    }
+
+    /// Overwrites actor (and critics, α where present) with broadcast weights.
+    pub fn load_weights(&mut self, weights: &Weights) -> Result<()> {
+        let mut alpha = self.alpha();
+        let mut has_critics = false;
+        weights.load_into(
+            &mut self.actor,
+            Some(&mut self.critics),
+            &mut alpha,
+            &mut has_critics,
+        )?;
+        tch::no_grad(|| {
+            self.log_alpha
+                .copy_(&Tensor::from_slice(&[alpha.ln() as f32]).to_device(self.device))
+        });
+        Ok(())
+    }
+
+    /// Member-wise distance between two critics of the ensemble, `mean |θ_i - θ_j|` over
+    /// all their parameters (diagnostics; tests check members stay different).
+    pub fn critic_member_distance(&self, i: usize, j: usize) -> f64 {
+        let mut total = 0.0;
+        let mut count = 0.0;
+        for p in self.critics.params() {
+            let diff = (p.get(i as i64) - p.get(j as i64)).abs();
+            total += diff.sum(Kind::Double).double_value(&[]);
+            count += diff.numel() as f64;
+        }
+        total / count
+    }
+
+    pub(crate) fn rng_states(&self) -> (&ChaCha8Rng, &ChaCha8Rng) {
+        (&self.update_rng, &self.act_rng)
+    }
+}

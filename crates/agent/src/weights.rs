@@ -1,0 +1,215 @@
+//! Weights as a flat, versioned blob, which the distributed runtime broadcasts from the
+//! learner to actor processes (Behavior-π needs the target policy, and for ε > 0 the
+//! critics and α).
+//!
+//! Byte layout (little endian): `b"IOBW"`, format `u32`, header length `u32`, a JSON header
+//! `{version, entries: [{name, shape}]}`, then every entry's f32 values in header order.
+
+use serde::{Deserialize, Serialize};
+use tch::Tensor;
+
+use crate::ensemble::Ensemble;
+use crate::error::{AgentError, Result};
+use crate::nets::Actor;
+use crate::sources::to_vec;
+
+const MAGIC: &[u8; 4] = b"IOBW";
+const FORMAT: u32 = 1;
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Entry {
+    pub name: String,
+    pub shape: Vec<i64>,
+}
+
+/// Named f32 tensors flattened into one buffer, with the learner's update count as version.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Weights {
+    pub version: u64,
+    pub layout: Vec<Entry>,
+    pub data: Vec<f32>,
+}
+
+#[derive(Serialize, Deserialize)]
+struct Header {
+    version: u64,
+    entries: Vec<Entry>,
+}
+
+impl Weights {
+    pub(crate) fn collect(version: u64, named: &[(String, &Tensor)]) -> Result<Self> {
+        let mut layout = Vec::with_capacity(named.len());
+        let mut data = Vec::new();
+        for (name, t) in named {
+            layout.push(Entry {
+                name: name.clone(),
+                shape: t.size(),
+            });
+            data.extend(to_vec(&t.detach())?);
+        }
+        Ok(Self {
+            version,
+            layout,
+            data,
+        })
+    }
+
+    pub fn to_bytes(&self) -> Vec<u8> {
+        let header = serde_json::to_vec(&Header {
+            version: self.version,
+            entries: self.layout.clone(),
+        })
+        .expect("a weights header always serialises");
+        let mut out = Vec::with_capacity(12 + header.len() + 4 * self.data.len());
+        out.extend_from_slice(MAGIC);
+        out.extend_from_slice(&FORMAT.to_le_bytes());
+        out.extend_from_slice(&(header.len() as u32).to_le_bytes());
+        out.extend_from_slice(&header);
+        for v in &self.data {
+            out.extend_from_slice(&v.to_le_bytes());
+        }
+        out
+    }
+
+    pub fn from_bytes(bytes: &[u8]) -> Result<Self> {
+        let bad = |m: String| AgentError::Weights(m);
+        if bytes.len() < 12 || &bytes[..4] != MAGIC {
+            return Err(bad(
+                "does not start with the IOBW magic (not an iob weights blob)".into(),
+            ));
+        }
+        let format = u32::from_le_bytes(bytes[4..8].try_into().expect("4 bytes"));
+        if format != FORMAT {
+            return Err(bad(format!(
+                "format {format}, this build reads format {FORMAT}"
+            )));
+        }
+        let header_len = u32::from_le_bytes(bytes[8..12].try_into().expect("4 bytes")) as usize;
+        let body = bytes
+            .get(12..12 + header_len)
+            .ok_or_else(|| bad("truncated header".into()))?;
+        let header: Header =
+            serde_json::from_slice(body).map_err(|e| bad(format!("bad header: {e}")))?;
+        let numel: usize = header
+            .entries
+            .iter()
+            .map(|e| e.shape.iter().product::<i64>().max(0) as usize)
+            .sum();
+        let values = &bytes[12 + header_len..];
+        if values.len() != 4 * numel {
+            return Err(bad(format!(
+                "holds {} bytes of values, its header describes {}",
+                values.len(),
+                4 * numel
+            )));
+        }
+        let data = values
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes")))
+            .collect();
+        Ok(Self {
+            version: header.version,
+            layout: header.entries,
+            data,
+        })
+    }
+
+    /// The values of one entry, by name.
+    pub fn get(&self, name: &str) -> Option<(&Entry, &[f32])> {
+        let mut offset = 0;
+        for e in &self.layout {
+            let n = e.shape.iter().product::<i64>() as usize;
+            if e.name == name {
+                return Some((e, &self.data[offset..offset + n]));
+            }
+            offset += n;
+        }
+        None
+    }
+
+    fn copy_into(&self, named: Vec<(String, &mut Tensor)>) -> Result<()> {
+        for (name, t) in named {
+            let (entry, values) = self.get(&name).ok_or_else(|| {
+                AgentError::Weights(format!("has no `{name}` (built for another algorithm?)"))
+            })?;
+            if entry.shape != t.size() {
+                return Err(AgentError::Weights(format!(
+                    "`{name}` has shape {:?}, this network has {:?} (different hidden sizes, K, or obs/action size)",
+                    entry.shape,
+                    t.size()
+                )));
+            }
+            let src = Tensor::from_slice(values)
+                .view(entry.shape.as_slice())
+                .to_device(t.device());
+            tch::no_grad(|| t.copy_(&src));
+        }
+        Ok(())
+    }
+
+    /// Loads the actor, and the critics and α where present (`has_critics` says which).
+    /// Checks every shape before anything is overwritten.
+    pub(crate) fn load_into(
+        &self,
+        actor: &mut Actor,
+        critics: Option<&mut Ensemble>,
+        alpha: &mut f64,
+        has_critics: &mut bool,
+    ) -> Result<()> {
+        let mut actor_named = named_mut(actor_names(actor), actor_params_mut(actor));
+        let critic_present = self.get("critic.first.w_state").is_some();
+        // Validate first, so a refused blob leaves the networks untouched.
+        for (name, t) in &mut actor_named {
+            check_entry(self, name, t)?;
+        }
+        self.copy_into(actor_named)?;
+        if let (true, Some(c)) = (critic_present, critics) {
+            let names: Vec<String> = c
+                .named_params("critic")
+                .into_iter()
+                .map(|(n, _)| n)
+                .collect();
+            let named = named_mut(names, c.params_mut());
+            for (name, t) in &named {
+                check_entry(self, name, t)?;
+            }
+            self.copy_into(named)?;
+            *has_critics = true;
+        } else {
+            *has_critics = false;
+        }
+        if let Some((_, v)) = self.get("log_alpha") {
+            *alpha = (v[0] as f64).exp();
+        }
+        Ok(())
+    }
+}
+
+fn check_entry(w: &Weights, name: &str, t: &Tensor) -> Result<()> {
+    match w.get(name) {
+        None => Err(AgentError::Weights(format!("has no `{name}`"))),
+        Some((e, _)) if e.shape != t.size() => Err(AgentError::Weights(format!(
+            "`{name}` has shape {:?}, this network has {:?} (different hidden sizes, K, or obs/action size)",
+            e.shape,
+            t.size()
+        ))),
+        Some(_) => Ok(()),
+    }
+}
+
+fn actor_names(actor: &Actor) -> Vec<String> {
+    actor.named_params().into_iter().map(|(n, _)| n).collect()
+}
+
+pub(crate) fn actor_params_mut(actor: &mut Actor) -> Vec<&mut Tensor> {
+    actor
+        .net
+        .layers
+        .iter_mut()
+        .flat_map(|(w, b)| [w, b])
+        .collect()
+}
+
+fn named_mut(names: Vec<String>, tensors: Vec<&mut Tensor>) -> Vec<(String, &mut Tensor)> {
+    names.into_iter().zip(tensors).collect()
+}

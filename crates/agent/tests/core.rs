@@ -1,0 +1,333 @@
+//! Behavior-π, the ensemble, determinism, checkpoints, resume and weight broadcasts.
+
+mod common;
+
+use common::{agent, fill, small_cfg};
+use iob_agent::{ActorSource, Agent, BehaviorPolicy, Mode, SourcePolicy, UpdateMetrics, Weights};
+use iob_config::Algorithm;
+use iob_env::{Environment, PointReach};
+use rand::{Rng, SeedableRng};
+use tch::Device;
+
+fn random_obs(n: usize, seed: u64) -> Vec<Vec<f64>> {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    (0..n)
+        .map(|_| (0..4).map(|_| rng.random_range(-1.0..1.0)).collect())
+        .collect()
+}
+
+fn updates(agent: &mut Agent, n: usize) -> Vec<UpdateMetrics> {
+    (0..n)
+        .map(|_| agent.update(agent.env_steps()).unwrap())
+        .collect()
+}
+
+#[test]
+fn behavior_uses_the_guidance_at_rate_epsilon() {
+    let mut cfg = small_cfg(Algorithm::Iob);
+    cfg.random_steps = 0;
+    let n = 4000;
+    let obs = random_obs(n, 1);
+    let mut a = agent(&cfg, 0);
+    let acts = a.act_batch(&obs, Mode::Explore).unwrap();
+    let guided = acts.iter().filter(|x| x.guided.is_some()).count() as f64 / n as f64;
+    let sd = (0.2f64 * 0.8 / n as f64).sqrt();
+    assert!(
+        (guided - 0.2).abs() < 4.0 * sd,
+        "guided at rate {guided}, ε = 0.2 (±{:.4})",
+        4.0 * sd
+    );
+    assert!(
+        acts.iter()
+            .all(|x| x.action.iter().all(|v| v.abs() <= 1.0) && x.source_mean.len() == 2)
+    );
+
+    // The standalone Behavior-π of an actor process, from broadcast weights, does the same.
+    let weights = Weights::from_bytes(&a.weights().unwrap().to_bytes()).unwrap();
+    let mut actor =
+        BehaviorPolicy::new(&cfg, 4, 2, vec![common::oracle_source()], Device::Cpu, 9).unwrap();
+    actor.load_weights(&weights).unwrap();
+    let b = actor.act(&obs, Mode::Explore, 10).unwrap();
+    let guided_b = b.iter().filter(|x| x.guided.is_some()).count() as f64 / n as f64;
+    assert!(
+        (guided_b - 0.2).abs() < 4.0 * sd,
+        "actor process guided at rate {guided_b}"
+    );
+    assert_eq!(
+        actor.act(&obs[..5], Mode::Deterministic, 10).unwrap(),
+        a.act_batch(&obs[..5], Mode::Deterministic).unwrap()
+    );
+
+    // CUP never acts from the guidance; nor does IOB before guidance_start.
+    cfg.algorithm = Algorithm::Cup;
+    let acts = agent(&cfg, 0).act_batch(&obs, Mode::Explore).unwrap();
+    assert!(acts.iter().all(|x| x.guided.is_none()));
+    cfg.algorithm = Algorithm::Iob;
+    cfg.guidance_start = 1_000_000;
+    let acts = agent(&cfg, 0).act_batch(&obs, Mode::Explore).unwrap();
+    assert!(acts.iter().all(|x| x.guided.is_none()));
+}
+
+#[test]
+fn random_steps_act_uniformly_and_evaluation_is_deterministic() {
+    let cfg = small_cfg(Algorithm::Sac);
+    let mut a = agent(&cfg, 0);
+    let obs = random_obs(2000, 2);
+    let acts = a.act_batch(&obs, Mode::Explore).unwrap();
+    let mean_abs: f64 = acts.iter().map(|x| x.action[0].abs()).sum::<f64>() / 2000.0;
+    assert!(
+        (mean_abs - 0.5).abs() < 0.03,
+        "uniform on [-1, 1] has E|a| = 0.5, got {mean_abs}"
+    );
+    let d1 = a.act_batch(&obs[..10], Mode::Deterministic).unwrap();
+    let d2 = a.act_batch(&obs[..10], Mode::Deterministic).unwrap();
+    assert_eq!(d1, d2);
+    let p = a.policy_at(&obs[..10]).unwrap();
+    for (i, d) in d1.iter().enumerate() {
+        assert!(
+            (d.action[0] - (p.mean[2 * i] as f64).tanh()).abs() < 1e-6,
+            "deterministic action is tanh(mean)"
+        );
+    }
+}
+
+#[test]
+fn ensemble_members_start_different_and_stay_different() {
+    let cfg = small_cfg(Algorithm::Sac);
+    let mut a = agent(&cfg, 3);
+    let pairs = [(0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3)];
+    let start: Vec<f64> = pairs
+        .iter()
+        .map(|&(i, j)| a.critic_member_distance(i, j))
+        .collect();
+    assert!(
+        start.iter().all(|&d| d > 0.01),
+        "members start different: {start:?}"
+    );
+    fill(&mut a, 1000, 3);
+    updates(&mut a, 200);
+    let end: Vec<f64> = pairs
+        .iter()
+        .map(|&(i, j)| a.critic_member_distance(i, j))
+        .collect();
+    for (s, e) in start.iter().zip(&end) {
+        assert!(
+            *e > 0.5 * s,
+            "members collapsed together: {start:?} -> {end:?}"
+        );
+    }
+}
+
+#[test]
+fn same_seed_same_results_other_seed_other_results() {
+    let cfg = small_cfg(Algorithm::Iob);
+    let run = |seed: u64| {
+        let mut a = agent(&cfg, seed);
+        fill(&mut a, 600, 5);
+        let m = updates(&mut a, 15);
+        (m, a.act_batch(&random_obs(20, 4), Mode::Explore).unwrap())
+    };
+    let (m1, acts1) = run(7);
+    let (m2, acts2) = run(7);
+    assert_eq!(m1, m2);
+    assert_eq!(acts1, acts2);
+    let (m3, _) = run(8);
+    assert_ne!(m1, m3);
+    assert!(
+        m1.iter()
+            .all(|m| m.guidance_fractions.len() == 2 && m.kl.is_some())
+    );
+}
+
+#[test]
+fn checkpoint_round_trip_gives_identical_actions() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = small_cfg(Algorithm::Iob);
+    let mut a = agent(&cfg, 1);
+    fill(&mut a, 600, 1);
+    updates(&mut a, 10);
+    let obs = random_obs(32, 6);
+    let ckpt = dir.path().join("agent.safetensors");
+    a.save_checkpoint(&ckpt, false).unwrap();
+    let mut b = agent(&cfg, 99);
+    assert_ne!(
+        b.act_batch(&obs, Mode::Deterministic).unwrap(),
+        a.act_batch(&obs, Mode::Deterministic).unwrap()
+    );
+    b.load_checkpoint(&ckpt).unwrap();
+    assert_eq!(
+        b.act_batch(&obs, Mode::Deterministic).unwrap(),
+        a.act_batch(&obs, Mode::Deterministic).unwrap()
+    );
+    assert_eq!(b.updates(), 10);
+
+    // An exported actor, reused as a source policy, outputs exactly the agent's policy.
+    let exported = dir.path().join("actor.safetensors");
+    a.export_actor(&exported).unwrap();
+    let src = ActorSource::load(&exported, 4, 2, Device::Cpu).unwrap();
+    let flat: Vec<f32> = obs.iter().flatten().map(|&x| x as f32).collect();
+    assert_eq!(src.gaussian(&flat, 32).unwrap(), a.policy_at(&obs).unwrap());
+}
+
+#[test]
+fn resuming_gives_the_same_next_updates_as_not_stopping() {
+    let dir = tempfile::tempdir().unwrap();
+    let ckpt = dir.path().join("resume.safetensors");
+    let cfg = small_cfg(Algorithm::Iob);
+    let mut a = agent(&cfg, 2);
+    fill(&mut a, 700, 2);
+    updates(&mut a, 12);
+    a.save_checkpoint(&ckpt, true).unwrap();
+    let continue_run = |agent: &mut Agent| {
+        // More environment steps (Behavior-π draws from the act stream) and updates.
+        fill(agent, 30, 77);
+        let m = updates(agent, 12);
+        (
+            m,
+            agent.act_batch(&random_obs(8, 3), Mode::Explore).unwrap(),
+        )
+    };
+    let uninterrupted = continue_run(&mut a);
+    let mut b = agent(&cfg, 12345);
+    b.load_checkpoint(&ckpt).unwrap();
+    assert_eq!(b.replay().len(), 700);
+    let resumed = continue_run(&mut b);
+    assert_eq!(uninterrupted.0, resumed.0, "updates after resume differ");
+    assert_eq!(uninterrupted.1, resumed.1, "actions after resume differ");
+}
+
+#[test]
+fn mismatched_or_corrupt_checkpoints_are_refused_with_the_reason() {
+    let dir = tempfile::tempdir().unwrap();
+    let ckpt = dir.path().join("a.safetensors");
+    let cfg = small_cfg(Algorithm::Iob);
+    let a = agent(&cfg, 0);
+    a.save_checkpoint(&ckpt, false).unwrap();
+
+    let mut wider = cfg.clone();
+    wider.critic_hidden = vec![32, 32];
+    let err = agent(&wider, 0)
+        .load_checkpoint(&ckpt)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("critics [64, 64] x 4") && err.contains("[32, 32]"),
+        "{err}"
+    );
+
+    let err = Agent::new(&cfg, 3, 2, vec![common::oracle_source()], Device::Cpu, 0)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(
+        err.contains("oracle") && err.contains("size 4"),
+        "a source for another task is refused: {err}"
+    );
+    let err = {
+        let src: Vec<Box<dyn SourcePolicy>> = vec![Box::new(iob_agent::RandomSource::new(5, 2))];
+        let mut other_task = Agent::new(&cfg, 5, 2, src, Device::Cpu, 0).unwrap();
+        other_task.load_checkpoint(&ckpt).unwrap_err().to_string()
+    };
+    assert!(
+        err.contains("observations of size 4") && err.contains("this task has 5"),
+        "{err}"
+    );
+
+    let err = agent(&small_cfg(Algorithm::Sac), 0)
+        .load_checkpoint(&ckpt)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("1 source policies"), "{err}");
+
+    let bytes = std::fs::read(&ckpt).unwrap();
+    let broken = dir.path().join("broken.safetensors");
+    std::fs::write(&broken, &bytes[..bytes.len() / 2]).unwrap();
+    let err = agent(&cfg, 0)
+        .load_checkpoint(&broken)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("not a valid iob"), "{err}");
+
+    let actor_only = dir.path().join("actor.safetensors");
+    a.export_actor(&actor_only).unwrap();
+    let err = agent(&cfg, 0)
+        .load_checkpoint(&actor_only)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("iob-actor"), "{err}");
+    let err = ActorSource::load(&actor_only, 4, 3, Device::Cpu)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(err.contains("actions of size 2"), "{err}");
+}
+
+#[test]
+fn weight_blobs_round_trip_and_refuse_other_shapes() {
+    let cfg = small_cfg(Algorithm::Iob);
+    let mut a = agent(&cfg, 4);
+    fill(&mut a, 300, 4);
+    let w = a.weights().unwrap();
+    let bytes = w.to_bytes();
+    assert_eq!(Weights::from_bytes(&bytes).unwrap(), w);
+    assert!(
+        w.get("critic.first.w_state").is_some(),
+        "IOB actors need the critics"
+    );
+    let mut bad = bytes.clone();
+    bad[0] = b'X';
+    assert!(
+        Weights::from_bytes(&bad)
+            .unwrap_err()
+            .to_string()
+            .contains("magic")
+    );
+    assert!(Weights::from_bytes(&bytes[..bytes.len() - 4]).is_err());
+
+    let mut small = cfg.clone();
+    small.actor_hidden = vec![16];
+    let mut other =
+        BehaviorPolicy::new(&small, 4, 2, vec![common::oracle_source()], Device::Cpu, 0).unwrap();
+    let err = other.load_weights(&w).unwrap_err().to_string();
+    assert!(err.contains("shape"), "{err}");
+    assert_eq!(other.version(), None);
+
+    // Loading weights into another learner reproduces the policy.
+    let mut b = agent(&cfg, 5);
+    b.load_weights(&w).unwrap();
+    let obs = random_obs(16, 8);
+    assert_eq!(b.policy_at(&obs).unwrap(), a.policy_at(&obs).unwrap());
+    // SAC broadcasts the actor only.
+    let sac = agent(&small_cfg(Algorithm::Sac), 0);
+    assert!(sac.weights().unwrap().get("critic.first.w_state").is_none());
+}
+
+#[test]
+fn truncation_bootstraps_and_termination_does_not() {
+    // Two replay buffers that differ only in the flag of every transition: with all
+    // transitions terminal the TD target is the reward alone.
+    let mut cfg = small_cfg(Algorithm::Sac);
+    cfg.random_steps = 0;
+    cfg.batch_size = 64;
+    let build = |terminated: bool| {
+        let mut a = agent(&cfg, 0);
+        let mut env = PointReach::new(0);
+        let obs = env.reset().unwrap();
+        for _ in 0..64 {
+            a.observe(&iob_agent::Transition {
+                obs: obs.clone(),
+                action: vec![0.0, 0.0],
+                reward: -1.0,
+                next_obs: obs.clone(),
+                terminated,
+                truncated: !terminated,
+                source_mean: vec![],
+                source_log_std: vec![],
+            })
+            .unwrap();
+        }
+        a.update(64).unwrap()
+    };
+    assert!((build(true).target_mean + 1.0).abs() < 1e-6);
+    assert!((build(false).target_mean + 1.0).abs() > 1e-3);
+}
