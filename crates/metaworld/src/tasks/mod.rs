@@ -4,9 +4,17 @@
 use crate::error::MetaWorldError;
 use crate::sawyer_xyz_env::{SawyerXyzEnv, TaskBuilder, TaskSpec};
 
+pub mod coffee_button;
+pub mod drawer_close;
+pub mod hammer;
+pub mod peg_insert_side;
 pub mod pick_place;
+pub mod pick_place_wall;
 pub mod push;
+pub mod push_back;
+pub mod push_wall;
 pub mod reach;
+pub mod shelf_place;
 
 /// A registered task: its constants and how to build it from its model.
 pub struct TaskEntry {
@@ -27,6 +35,38 @@ pub const REGISTRY: &[TaskEntry] = &[
     TaskEntry {
         spec: &pick_place::SPEC,
         build: pick_place::SawyerPickPlaceEnvV3::build,
+    },
+    TaskEntry {
+        spec: &push_wall::SPEC,
+        build: push_wall::SawyerPushWallEnvV3::build,
+    },
+    TaskEntry {
+        spec: &pick_place_wall::SPEC,
+        build: pick_place_wall::SawyerPickPlaceWallEnvV3::build,
+    },
+    TaskEntry {
+        spec: &push_back::SPEC,
+        build: push_back::SawyerPushBackEnvV3::build,
+    },
+    TaskEntry {
+        spec: &drawer_close::SPEC,
+        build: drawer_close::SawyerDrawerCloseEnvV3::build,
+    },
+    TaskEntry {
+        spec: &hammer::SPEC,
+        build: hammer::SawyerHammerEnvV3::build,
+    },
+    TaskEntry {
+        spec: &peg_insert_side::SPEC,
+        build: peg_insert_side::SawyerPegInsertionSideEnvV3::build,
+    },
+    TaskEntry {
+        spec: &shelf_place::SPEC,
+        build: shelf_place::SawyerShelfPlaceEnvV3::build,
+    },
+    TaskEntry {
+        spec: &coffee_button::SPEC,
+        build: coffee_button::SawyerCoffeeButtonEnvV3::build,
     },
 ];
 
