@@ -1,0 +1,199 @@
+//! Port of `metaworld/envs/sawyer_push_wall_v3.py` (`SawyerPushWallEnvV3`): push a puck
+//! around a wall to a goal on the table.
+
+use crate::error::MetaWorldError;
+use crate::reward_utils::{Sigmoid, tolerance};
+use crate::rotation::quat_xyzw_from_matrix;
+use crate::sawyer_xyz_env::{
+    ACTION_DIM, CagingDensity, CagingParams, Info, ModelNames, OBS_DIM, Quat, SawyerBase, Task,
+    TaskSpec, Vec3, norm2, norm3, sub3,
+};
+
+pub const SPEC: TaskSpec = TaskSpec {
+    name: "push-wall-v3",
+    xml: "sawyer_xyz/sawyer_push_wall_v3.xml",
+    hand_low: [-0.5, 0.40, 0.05],
+    hand_high: [0.5, 1.0, 0.5],
+    hand_init_pos: [0.0, 0.6, 0.2],
+    random_reset_low: &[-0.05, 0.6, 0.015, -0.05, 0.85, 0.01],
+    random_reset_high: &[0.05, 0.65, 0.015, 0.05, 0.9, 0.02],
+    goal_low: [-0.05, 0.85, 0.01],
+    goal_high: [0.05, 0.9, 0.02],
+    ..TaskSpec::BASE
+};
+
+/// `compute_reward`'s `_TARGET_RADIUS`.
+const TARGET_RADIUS: f64 = 0.05;
+/// `init_config["obj_init_pos"]`.
+const INIT_OBJ_POS: Vec3 = [0.0, 0.6, 0.02];
+/// `compute_reward`'s `in_place_scaling`.
+const IN_PLACE_SCALING: Vec3 = [3.0, 1.0, 1.0];
+
+pub struct SawyerPushWallEnvV3 {
+    obj_body: usize,
+    obj_geom: usize,
+    goal_site: usize,
+}
+
+/// `compute_reward`'s outputs.
+struct Reward {
+    reward: f64,
+    tcp_to_obj: f64,
+    tcp_opened: f64,
+    obj_to_target: f64,
+    object_grasped: f64,
+    in_place_part2: f64,
+}
+
+/// `np.linalg.norm((a - b) * scaling)`.
+fn scaled_dist(a: Vec3, b: Vec3, scaling: Vec3) -> f64 {
+    let d = sub3(a, b);
+    norm3([d[0] * scaling[0], d[1] * scaling[1], d[2] * scaling[2]])
+}
+
+impl SawyerPushWallEnvV3 {
+    pub fn build(names: &ModelNames) -> Result<Box<dyn Task>, MetaWorldError> {
+        Ok(Box::new(Self {
+            obj_body: names.body("obj")?,
+            obj_geom: names.geom("objGeom")?,
+            goal_site: names.site("goal")?,
+        }))
+    }
+
+    /// Python `adjust_initObjPos`: the configured xy shifted by the body-to-geom offset, at
+    /// the geom's current height.
+    fn adjust_init_obj_pos(&self, base: &SawyerBase, orig_init_pos: Vec3) -> Vec3 {
+        let body = base.get_body_com(self.obj_body);
+        let geom = base.geom_xpos(self.obj_geom);
+        let diff = [body[0] - geom[0], body[1] - geom[1]];
+        [
+            orig_init_pos[0] + diff[0],
+            orig_init_pos[1] + diff[1],
+            geom[2],
+        ]
+    }
+
+    /// Python `compute_reward` (v2).
+    fn compute_reward(
+        &self,
+        base: &SawyerBase,
+        action: &[f64; ACTION_DIM],
+        obs: &[f64; OBS_DIM],
+    ) -> Reward {
+        let tcp = base.tcp_center();
+        let obj = [obs[4], obs[5], obs[6]];
+        let tcp_opened = obs[3];
+        let midpoint = [-0.05, 0.77, obj[2]];
+        let target = base.target_pos;
+
+        let tcp_to_obj = norm3(sub3(obj, tcp));
+
+        let obj_to_midpoint = scaled_dist(obj, midpoint, IN_PLACE_SCALING);
+        let obj_to_midpoint_init = scaled_dist(base.obj_init_pos, midpoint, IN_PLACE_SCALING);
+
+        let obj_to_target = norm3(sub3(obj, target));
+        let obj_to_target_init = norm3(sub3(base.obj_init_pos, target));
+
+        let in_place_part1 = tolerance(
+            obj_to_midpoint,
+            (0.0, TARGET_RADIUS),
+            obj_to_midpoint_init,
+            Sigmoid::LongTail,
+        );
+        let in_place_part2 = tolerance(
+            obj_to_target,
+            (0.0, TARGET_RADIUS),
+            obj_to_target_init,
+            Sigmoid::LongTail,
+        );
+
+        let object_grasped = base.gripper_caging_reward(
+            action,
+            obj,
+            CagingParams {
+                obj_radius: 0.015,
+                pad_success_thresh: 0.05,
+                object_reach_radius: 0.01,
+                xz_thresh: 0.005,
+                desired_gripper_effort: 1.0,
+                density: CagingDensity::High,
+            },
+        );
+        let mut reward = 2.0 * object_grasped;
+
+        if tcp_to_obj < 0.02 && tcp_opened > 0.0 {
+            reward = 2.0 * object_grasped + 1.0 + 4.0 * in_place_part1;
+            if obj[1] > 0.75 {
+                reward = 2.0 * object_grasped + 1.0 + 4.0 + 3.0 * in_place_part2;
+            }
+        }
+        if obj_to_target < TARGET_RADIUS {
+            reward = 10.0;
+        }
+        Reward {
+            reward,
+            tcp_to_obj,
+            tcp_opened,
+            obj_to_target,
+            object_grasped,
+            in_place_part2,
+        }
+    }
+}
+
+impl Task for SawyerPushWallEnvV3 {
+    fn spec(&self) -> &'static TaskSpec {
+        &SPEC
+    }
+
+    fn reset_model(&mut self, base: &mut SawyerBase) -> Result<(), MetaWorldError> {
+        base.reset_hand();
+        // Only the height of this survives: the puck geom's z after the hand reset.
+        let obj_init_pos = self.adjust_init_obj_pos(base, INIT_OBJ_POS);
+        let mut goal_pos = base.state_rand_vec()?;
+        // `_target_pos = goal_pos[3:]` inside the loop; only its xy is tested.
+        while norm2([goal_pos[0] - goal_pos[3], goal_pos[1] - goal_pos[4]]) < 0.15 {
+            goal_pos = base.state_rand_vec()?;
+        }
+        base.target_pos = [goal_pos[3], goal_pos[4], obj_init_pos[2]];
+        base.obj_init_pos = [goal_pos[0], goal_pos[1], obj_init_pos[2]];
+        base.set_model_site_pos(self.goal_site, base.target_pos);
+        // `liftThresh`, `objHeight`, `heightTarget`, `maxReachDist`, `maxPushDist` and
+        // `maxPlacingDist` only serve the v1 reward.
+        base.set_obj_xyz(base.obj_init_pos);
+        Ok(())
+    }
+
+    fn get_pos_objects(&self, base: &SawyerBase, pos: &mut [Vec3]) {
+        pos[0] = base.geom_xpos(self.obj_geom);
+    }
+
+    fn get_quat_objects(&self, base: &SawyerBase, quat: &mut [Quat]) {
+        quat[0] = quat_xyzw_from_matrix(base.geom_xmat(self.obj_geom));
+    }
+
+    fn evaluate_state(
+        &mut self,
+        base: &mut SawyerBase,
+        obs: &[f64; OBS_DIM],
+        action: &[f64; ACTION_DIM],
+    ) -> (f64, Info) {
+        let r = self.compute_reward(base, action, obs);
+        let obj_z = obs[6];
+        // `touching_main_object` is evaluated first in Python; it is pure, so testing the
+        // cheap conditions first gives the same value and spares the contact computation.
+        let grasp_success = r.tcp_opened > 0.0
+            && obj_z - 0.02 > base.obj_init_pos[2]
+            && base.touching_object(self.obj_geom);
+        let info = Info {
+            success: f64::from(r.obj_to_target <= 0.07),
+            near_object: f64::from(r.tcp_to_obj <= 0.03),
+            grasp_success: f64::from(grasp_success),
+            grasp_reward: r.object_grasped,
+            in_place_reward: r.in_place_part2,
+            obj_to_target: r.obj_to_target,
+            unscaled_reward: r.reward,
+        };
+        (r.reward, info)
+    }
+}
