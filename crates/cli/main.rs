@@ -6,6 +6,7 @@ use clap::{Parser, Subcommand};
 
 mod env_cmd;
 mod logging;
+mod train_cmd;
 
 #[derive(Parser)]
 #[command(name = "iob", version, about = "Multi-policy reuse (IOB) on Meta-World, as a distributed actor-learner system")]
@@ -21,9 +22,17 @@ enum Command {
     /// Meta-World environments: list, replay, rollout, bench
     #[command(subcommand)]
     Env(env_cmd::EnvCommand),
+    /// Train in one process (environments and agent together)
+    Train(train_cmd::TrainArgs),
 }
 
 fn main() -> std::process::ExitCode {
+    // A bug must still read as a message, not a backtrace; RUST_BACKTRACE=1 brings it back.
+    if std::env::var_os("RUST_BACKTRACE").is_none() {
+        std::panic::set_hook(Box::new(|info| {
+            eprintln!("error: internal error: {info}\n(set RUST_BACKTRACE=1 for a backtrace and please report it)");
+        }));
+    }
     let cli = Cli::parse();
     logging::init(&cli.log);
     match run(cli.command) {
@@ -39,5 +48,6 @@ fn main() -> std::process::ExitCode {
 fn run(command: Command) -> Result<()> {
     match command {
         Command::Env(cmd) => env_cmd::run(cmd),
+        Command::Train(args) => train_cmd::run(args),
     }
 }

@@ -53,6 +53,8 @@ pub struct RunSection {
     pub checkpoint_every: u64,
     /// Also store the replay buffer in checkpoints (large, but makes resume exact).
     pub checkpoint_replay: bool,
+    /// Write a row of training metrics every this many environment steps.
+    pub log_every: u64,
     /// `cpu`, `cuda` or `cuda:N`.
     pub device: String,
     /// Intra-op threads for tch on CPU (0: leave libtorch's default).
@@ -70,6 +72,7 @@ impl Default for RunSection {
             eval_episodes: 10,
             checkpoint_every: 100_000,
             checkpoint_replay: false,
+            log_every: 1_000,
             device: "cpu".into(),
             threads: 0,
         }

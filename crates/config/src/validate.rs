@@ -59,6 +59,7 @@ impl RunSection {
     fn validate(&self) -> Result<(), Invalid> {
         check(!self.name.is_empty(), "run.name", "must not be empty")?;
         check(self.total_env_steps > 0, "run.total_env_steps", "must be positive")?;
+        check(self.log_every > 0, "run.log_every", "must be positive")?;
         check(
             self.eval_every == 0 || self.eval_episodes > 0,
             "run.eval_episodes",

@@ -30,6 +30,16 @@ impl<E: Environment> VecEnv<E> {
         Ok(Self { envs, obs })
     }
 
+    /// Reseeds environment `i` with `seed + i` and resets them all, exactly as [`VecEnv::new`]
+    /// does; trainers call it at checkpoint boundaries so a resumed run sees the same episodes.
+    pub fn reseed(&mut self, seed: u64) -> Result<(), EnvError> {
+        for (i, (env, obs)) in self.envs.iter_mut().zip(&mut self.obs).enumerate() {
+            env.seed(seed.wrapping_add(i as u64));
+            *obs = env.reset()?;
+        }
+        Ok(())
+    }
+
     pub fn len(&self) -> usize {
         self.envs.len()
     }
@@ -84,5 +94,9 @@ mod tests {
         assert!(s.iter().all(|t| t.step.truncated));
         assert_ne!(s[0].next_obs, s[0].step.obs, "reset after truncation");
         assert!(v.step(&zero[..2]).is_err());
+
+        let fresh = VecEnv::new((0..3).map(|_| PointReach::with_horizon(0, 2)).collect(), 99).unwrap();
+        v.reseed(99).unwrap();
+        assert_eq!(v.observations(), fresh.observations());
     }
 }

@@ -1,0 +1,409 @@
+//! The single-process trainer behind `iob train`: environments and agent in one process
+//! (Algorithm 2), with periodic evaluation, CSV metrics, checkpoints and a summary in a run
+//! folder. It is the reference the distributed runtime is compared against.
+//!
+//! Resume is exact: checkpoints are taken only when every environment is at the start of an
+//! episode, and at each such boundary the environments are reseeded from `(seed, step)`, so
+//! a run resumed from a checkpoint draws the same episodes as one that never stopped.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use iob_agent::{Agent, EvalResult, Mode, Transition, UpdateMetrics, evaluate};
+use iob_config::RunConfig;
+use iob_env::{Environment, VecEnv};
+use serde::{Deserialize, Serialize};
+
+use crate::envs::{make_env, make_sources};
+use crate::run_dir::{CsvLog, RunDir, write_atomic};
+
+/// Name of the newest full checkpoint inside `<run>/checkpoints/`.
+pub const LATEST: &str = "latest.safetensors";
+/// The trainer's own counters, saved beside each checkpoint.
+const TRAINER_STATE: &str = "trainer.json";
+
+/// What `iob train` was asked to do.
+#[derive(Debug, Clone, Default)]
+pub struct TrainOptions {
+    /// Run folder to create (default: `<run.out_dir>/<run.name>-<time>`).
+    pub out: Option<PathBuf>,
+    /// Show a progress bar on stderr (it hides itself when stderr is not a terminal).
+    pub progress: bool,
+}
+
+/// The trainer's counters, part of a checkpoint.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+struct TrainerState {
+    env_steps: u64,
+    episodes: u64,
+    /// Fractional updates owed when `updates_per_step` is not an integer.
+    update_credit: f64,
+    first_success_step: Option<u64>,
+    best_success: Option<f64>,
+    last_eval: Option<(u64, f64)>,
+}
+
+/// The summary written to `summary.json` and returned to the caller.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct TrainSummary {
+    pub run_dir: PathBuf,
+    pub task: String,
+    pub algorithm: String,
+    pub env_steps: u64,
+    pub updates: u64,
+    pub episodes: u64,
+    pub wall_seconds: f64,
+    pub env_steps_per_sec: f64,
+    /// The first evaluation (env step) with a success rate above zero.
+    pub first_success_step: Option<u64>,
+    pub best_success_rate: Option<f64>,
+    /// The evaluation at the end of training.
+    pub final_success_rate: Option<f64>,
+    pub final_mean_return: Option<f64>,
+    /// Whether the run stopped early (Ctrl-C / SIGTERM) after a final checkpoint.
+    pub interrupted: bool,
+}
+
+/// Trains from scratch into a new run folder.
+pub fn train(config: &RunConfig, options: &TrainOptions) -> Result<TrainSummary> {
+    let run = RunDir::create(config, options.out.as_deref())?;
+    Trainer::new(config.clone(), run, None)?.run(options)
+}
+
+/// Continues the run in `run_dir` from its latest checkpoint.
+pub fn resume(run_dir: &Path, options: &TrainOptions) -> Result<TrainSummary> {
+    let run = RunDir::open(run_dir)?;
+    let config = RunConfig::load(run.root().join("config.toml"))?;
+    let checkpoint = run.checkpoints().join(LATEST);
+    if !checkpoint.is_file() {
+        bail!("{} has no checkpoint to resume from ({} is missing)", run_dir.display(), checkpoint.display());
+    }
+    Trainer::new(config, run, Some(checkpoint))?.run(options)
+}
+
+/// Seed of the environments after the boundary at `env_steps`: distinct per boundary.
+fn boundary_seed(seed: u64, env_steps: u64) -> u64 {
+    seed.wrapping_mul(0x9E37_79B9_7F4A_7C15).wrapping_add(env_steps.wrapping_mul(0xD1B5_4A32_D192_ED03))
+}
+
+struct Trainer {
+    config: RunConfig,
+    run: RunDir,
+    agent: Agent,
+    envs: VecEnv<Box<dyn Environment>>,
+    eval_env: Box<dyn Environment>,
+    state: TrainerState,
+    /// Steps taken by each environment in its current episode.
+    episode_steps: Vec<usize>,
+    episode_return: Vec<f64>,
+    episode_success: Vec<bool>,
+    /// CSV column per guidance candidate (Figure 5); empty for SAC.
+    candidate_names: Vec<String>,
+    last_eval_result: Option<EvalResult>,
+    /// Env step of the newest checkpoint written by this process.
+    checkpointed_at: Option<u64>,
+}
+
+impl Trainer {
+    fn new(config: RunConfig, run: RunDir, checkpoint: Option<PathBuf>) -> Result<Self> {
+        iob_agent::set_threads(config.run.threads);
+        let device = iob_agent::parse_device(&config.run.device)?;
+        let n = config.env.envs_per_actor;
+        let envs: Vec<Box<dyn Environment>> = (0..n).map(|_| make_env(&config.env.task)).collect::<Result<_>>()?;
+        let (obs_dim, act_dim) = (envs[0].obs_dim(), envs[0].action_dim());
+        let sources = make_sources(&config, obs_dim, act_dim)?;
+        let mut agent = Agent::new(&config.agent, obs_dim, act_dim, sources, device, config.run.seed)
+            .context("cannot build the agent")?;
+        let mut state = TrainerState::default();
+        if let Some(path) = &checkpoint {
+            agent.load_checkpoint(path).with_context(|| format!("cannot resume from {}", path.display()))?;
+            let text = std::fs::read_to_string(run.checkpoints().join(TRAINER_STATE))
+                .context("the checkpoint has no trainer.json beside it")?;
+            state = serde_json::from_str(&text).context("trainer.json is corrupt")?;
+            anyhow::ensure!(
+                state.env_steps == agent.env_steps(),
+                "trainer.json (step {}) does not belong to the checkpoint (step {})",
+                state.env_steps,
+                agent.env_steps()
+            );
+        }
+        let envs = VecEnv::new(envs, boundary_seed(config.run.seed, state.env_steps))?;
+        let eval_env = make_env(&config.env.task)?;
+        let candidate_names = match agent.source_names() {
+            names if names.is_empty() => Vec::new(),
+            names => names.into_iter().chain(["target".to_owned()]).map(|n| format!("guidance_{n}")).collect(),
+        };
+        Ok(Self {
+            episode_steps: vec![0; n],
+            episode_return: vec![0.0; n],
+            episode_success: vec![false; n],
+            config,
+            run,
+            agent,
+            envs,
+            eval_env,
+            state,
+            candidate_names,
+            last_eval_result: None,
+            checkpointed_at: None,
+        })
+    }
+
+    fn run(mut self, options: &TrainOptions) -> Result<TrainSummary> {
+        let stop = Arc::new(AtomicBool::new(false));
+        {
+            let stop = stop.clone();
+            // A second handler in one process (tests) is refused; the first one still works.
+            let _ = ctrlc::set_handler(move || stop.store(true, Ordering::SeqCst));
+        }
+        let cfg = self.config.clone();
+        let total = cfg.run.total_env_steps;
+        let progress = progress_bar(options.progress, total, self.state.env_steps);
+        let mut update_log = CsvLog::open(self.run.metrics_path("updates"))?;
+        let mut eval_log = CsvLog::open(self.run.metrics_path("eval"))?;
+        let mut episode_log = CsvLog::open(self.run.metrics_path("episodes"))?;
+        let mut window = MetricsWindow::default();
+        let started = Instant::now();
+        let start_steps = self.state.env_steps;
+        let mut next_checkpoint = next_multiple(self.state.env_steps, cfg.run.checkpoint_every);
+        let mut interrupted = false;
+        tracing::info!(
+            run = %self.run.root().display(), task = %cfg.env.task, algorithm = ?cfg.agent.algorithm,
+            from_step = self.state.env_steps, "training"
+        );
+
+        while self.state.env_steps < total {
+            self.step_all(&mut episode_log, &mut window)?;
+            let t = self.state.env_steps;
+            progress.set_position(t.min(total));
+
+            if cfg.run.eval_every > 0 && t / cfg.run.eval_every > (t - self.envs.len() as u64) / cfg.run.eval_every {
+                let r = self.evaluate(t)?;
+                eval_log.write(&[("env_step", t as f64), ("success_rate", r.success_rate), ("mean_return", r.mean_return)])?;
+                progress.set_message(format!("success {:.2}", r.success_rate));
+                tracing::info!(env_step = t, success_rate = r.success_rate, mean_return = r.mean_return, "evaluation");
+            }
+            if t / cfg.run.log_every > (t - self.envs.len() as u64) / cfg.run.log_every {
+                let elapsed = started.elapsed().as_secs_f64().max(1e-9);
+                update_log.write(&window.row(t, self.agent.updates(), (t - start_steps) as f64 / elapsed, &self.candidate_names))?;
+                window = MetricsWindow::default();
+            }
+            let at_boundary = self.episode_steps.iter().all(|&s| s == 0);
+            if at_boundary && next_checkpoint.is_some_and(|c| t >= c) {
+                self.checkpoint()?;
+                next_checkpoint = next_multiple(t, cfg.run.checkpoint_every);
+            }
+            if stop.load(Ordering::SeqCst) && at_boundary {
+                interrupted = true;
+                tracing::warn!(env_step = t, "interrupted: writing a final checkpoint");
+                break;
+            }
+        }
+        progress.finish_and_clear();
+
+        let evaluated_now = self.state.last_eval.is_some_and(|(t, _)| t == self.state.env_steps);
+        let final_eval = if interrupted || cfg.run.eval_episodes == 0 {
+            None
+        } else if evaluated_now {
+            self.last_eval_result
+        } else {
+            let r = self.evaluate(self.state.env_steps)?;
+            eval_log.write(&[
+                ("env_step", self.state.env_steps as f64),
+                ("success_rate", r.success_rate),
+                ("mean_return", r.mean_return),
+            ])?;
+            Some(r)
+        };
+        if self.checkpointed_at != Some(self.state.env_steps) {
+            self.checkpoint()?;
+        }
+        self.agent
+            .export_actor(&self.run.root().join("actor.safetensors"))
+            .context("cannot export the trained actor")?;
+        let wall = started.elapsed().as_secs_f64();
+        let summary = TrainSummary {
+            run_dir: self.run.root().to_owned(),
+            task: cfg.env.task.clone(),
+            algorithm: format!("{:?}", cfg.agent.algorithm).to_lowercase(),
+            env_steps: self.state.env_steps,
+            updates: self.agent.updates(),
+            episodes: self.state.episodes,
+            wall_seconds: wall,
+            env_steps_per_sec: (self.state.env_steps - start_steps) as f64 / wall.max(1e-9),
+            first_success_step: self.state.first_success_step,
+            best_success_rate: self.state.best_success,
+            final_success_rate: final_eval.map(|r| r.success_rate),
+            final_mean_return: final_eval.map(|r| r.mean_return),
+            interrupted,
+        };
+        self.run.write_summary(&summary)?;
+        Ok(summary)
+    }
+
+    /// One step of every environment (Algorithm 2 lines 6-11), then the owed updates
+    /// (lines 12-21).
+    fn step_all(&mut self, episode_log: &mut CsvLog, window: &mut MetricsWindow) -> Result<()> {
+        let obs = self.envs.observations().to_vec();
+        let acts = self.agent.act_batch(&obs, Mode::Explore)?;
+        let actions: Vec<Vec<f64>> = acts.iter().map(|a| a.action.clone()).collect();
+        let steps = self.envs.step(&actions)?;
+        for (i, ((act, step), obs)) in acts.into_iter().zip(steps).zip(obs).enumerate() {
+            window.guided += act.guided.is_some() as u64;
+            window.env_steps += 1;
+            let s = step.step;
+            self.episode_steps[i] += 1;
+            self.episode_return[i] += s.reward;
+            self.episode_success[i] |= s.success;
+            let ended = s.terminated || s.truncated;
+            self.agent.observe(&Transition {
+                obs,
+                action: act.action,
+                reward: s.reward,
+                next_obs: s.obs,
+                terminated: s.terminated,
+                truncated: s.truncated,
+                source_mean: act.source_mean,
+                source_log_std: act.source_log_std,
+            })?;
+            self.state.env_steps += 1;
+            if ended {
+                self.state.episodes += 1;
+                episode_log.write(&[
+                    ("env_step", self.state.env_steps as f64),
+                    ("return", self.episode_return[i]),
+                    ("success", f64::from(u8::from(self.episode_success[i]))),
+                    ("length", self.episode_steps[i] as f64),
+                ])?;
+                self.episode_steps[i] = 0;
+                self.episode_return[i] = 0.0;
+                self.episode_success[i] = false;
+            }
+        }
+        if self.episode_steps.iter().all(|&s| s == 0) {
+            // An episode boundary for every environment: reseed (see the module comment).
+            self.envs.reseed(boundary_seed(self.config.run.seed, self.state.env_steps))?;
+        }
+        if self.agent.ready_to_update() {
+            self.state.update_credit += self.config.agent.updates_per_step * self.envs.len() as f64;
+            while self.state.update_credit >= 1.0 {
+                let m = self.agent.update(self.agent.env_steps())?;
+                window.add(&m);
+                self.state.update_credit -= 1.0;
+            }
+        }
+        Ok(())
+    }
+
+    fn evaluate(&mut self, t: u64) -> Result<EvalResult> {
+        self.eval_env.seed(boundary_seed(self.config.run.seed ^ 0xE7A1, t));
+        let r = evaluate(&mut self.agent, &mut self.eval_env, self.config.run.eval_episodes)?;
+        if r.success_rate > 0.0 && self.state.first_success_step.is_none() {
+            self.state.first_success_step = Some(t);
+        }
+        self.state.best_success = Some(self.state.best_success.map_or(r.success_rate, |b| b.max(r.success_rate)));
+        self.state.last_eval = Some((t, r.success_rate));
+        self.last_eval_result = Some(r);
+        Ok(r)
+    }
+
+    /// Writes the agent's checkpoint and the trainer's counters; the counters go last, so a
+    /// crash in between leaves a pair that `resume` refuses rather than a silent mismatch.
+    fn checkpoint(&mut self) -> Result<()> {
+        let dir = self.run.checkpoints();
+        let path = dir.join(LATEST);
+        self.agent
+            .save_checkpoint(&path, self.config.run.checkpoint_replay)
+            .with_context(|| format!("cannot write checkpoint {}", path.display()))?;
+        let state = serde_json::to_vec_pretty(&self.state)?;
+        write_atomic(&dir.join(TRAINER_STATE), &state)?;
+        self.checkpointed_at = Some(self.state.env_steps);
+        tracing::info!(env_step = self.state.env_steps, path = %path.display(), "checkpoint");
+        Ok(())
+    }
+}
+
+fn next_multiple(t: u64, every: u64) -> Option<u64> {
+    (every > 0).then(|| (t / every + 1) * every)
+}
+
+fn progress_bar(show: bool, total: u64, at: u64) -> indicatif::ProgressBar {
+    if !show {
+        return indicatif::ProgressBar::hidden();
+    }
+    let bar = indicatif::ProgressBar::new(total);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{spinner} [{elapsed_precise}] {bar:30} {human_pos}/{human_len} steps  {per_sec}  ETA {eta}  {msg}",
+        )
+        .expect("a valid progress template"),
+    );
+    bar.set_position(at);
+    bar
+}
+
+/// Means of the update metrics since the last CSV row.
+#[derive(Default)]
+struct MetricsWindow {
+    updates: u64,
+    env_steps: u64,
+    guided: u64,
+    critic_loss: f64,
+    actor_loss: f64,
+    kl: f64,
+    alpha: f64,
+    entropy: f64,
+    q_mean: f64,
+    q_min: f64,
+    q_max: f64,
+    guidance: Vec<f64>,
+    guidance_updates: u64,
+}
+
+impl MetricsWindow {
+    fn add(&mut self, m: &UpdateMetrics) {
+        self.updates += 1;
+        self.critic_loss += m.critic_loss;
+        self.actor_loss += m.actor_loss;
+        self.kl += m.kl.unwrap_or(0.0);
+        self.alpha += m.alpha;
+        self.entropy += m.entropy;
+        self.q_mean += m.q_mean;
+        self.q_min += m.q_min;
+        self.q_max += m.q_max;
+        if !m.guidance_fractions.is_empty() {
+            self.guidance.resize(m.guidance_fractions.len(), 0.0);
+            for (g, f) in self.guidance.iter_mut().zip(&m.guidance_fractions) {
+                *g += f;
+            }
+            self.guidance_updates += 1;
+        }
+    }
+
+    fn row<'a>(&self, t: u64, updates: u64, steps_per_sec: f64, names: &'a [String]) -> Vec<(&'a str, f64)> {
+        let n = self.updates.max(1) as f64;
+        let mut row = vec![
+            ("env_step", t as f64),
+            ("updates", updates as f64),
+            ("steps_per_sec", steps_per_sec),
+            ("critic_loss", self.critic_loss / n),
+            ("actor_loss", self.actor_loss / n),
+            ("kl", self.kl / n),
+            ("alpha", self.alpha / n),
+            ("entropy", self.entropy / n),
+            ("q_mean", self.q_mean / n),
+            ("q_min", self.q_min / n),
+            ("q_max", self.q_max / n),
+            ("behavior_guided_fraction", self.guided as f64 / self.env_steps.max(1) as f64),
+        ];
+        let g = self.guidance_updates.max(1) as f64;
+        // Figure 5: the fraction of states whose guidance was each candidate.
+        for (i, name) in names.iter().enumerate() {
+            row.push((name.as_str(), self.guidance.get(i).copied().unwrap_or(0.0) / g));
+        }
+        row
+    }
+}
