@@ -11,7 +11,10 @@ fn version_and_help_work() {
     let out = iob().arg("--version").output().unwrap();
     assert!(out.status.success());
     let text = String::from_utf8(out.stdout).unwrap();
-    assert!(text.starts_with("iob ") && text.contains(env!("CARGO_PKG_VERSION")), "{text}");
+    assert!(
+        text.starts_with("iob ") && text.contains(env!("CARGO_PKG_VERSION")),
+        "{text}"
+    );
 
     let out = iob().arg("--help").output().unwrap();
     assert!(out.status.success());
@@ -27,7 +30,10 @@ fn launcher_without_its_program_says_how_to_build_it() {
     let out = Command::new(&lonely).arg("--version").output().unwrap();
     assert!(!out.status.success());
     let err = String::from_utf8(out.stderr).unwrap();
-    assert!(err.contains("iob-core is missing") && err.contains("make build"), "{err}");
+    assert!(
+        err.contains("iob-core is missing") && err.contains("make build"),
+        "{err}"
+    );
 }
 
 #[test]
@@ -35,5 +41,8 @@ fn unknown_subcommand_is_a_usage_error_not_a_panic() {
     let out = iob().arg("frobnicate").output().unwrap();
     assert_eq!(out.status.code(), Some(2));
     let err = String::from_utf8(out.stderr).unwrap();
-    assert!(err.contains("unrecognized subcommand") && !err.contains("panicked"), "{err}");
+    assert!(
+        err.contains("unrecognized subcommand") && !err.contains("panicked"),
+        "{err}"
+    );
 }

@@ -9,8 +9,16 @@ use std::process::{Command, ExitCode};
 
 /// Library folders and files the build linked against (from `.cargo/config.toml`).
 const REQUIRED: &[(&str, Option<&str>, &str)] = &[
-    ("libtorch (torch==2.13.0)", option_env!("IOB_TORCH_LIB"), "libtorch_cpu.so"),
-    ("libmujoco 3.17.0 (mujoco==3.17.0)", option_env!("MUJOCO_DYNAMIC_LINK_DIR"), "libmujoco.so"),
+    (
+        "libtorch (torch==2.13.0)",
+        option_env!("IOB_TORCH_LIB"),
+        "libtorch_cpu.so",
+    ),
+    (
+        "libmujoco 3.17.0 (mujoco==3.17.0)",
+        option_env!("MUJOCO_DYNAMIC_LINK_DIR"),
+        "libmujoco.so",
+    ),
 ];
 
 fn main() -> ExitCode {
@@ -18,7 +26,10 @@ fn main() -> ExitCode {
         let Some(dir) = dir else { continue };
         let path = Path::new(dir).join(file);
         if !path.exists() {
-            eprintln!("error: {piece} is missing: {} does not exist.\nInstall it with: make setup", path.display());
+            eprintln!(
+                "error: {piece} is missing: {} does not exist.\nInstall it with: make setup",
+                path.display()
+            );
             return ExitCode::FAILURE;
         }
     }
@@ -35,11 +46,15 @@ fn main() -> ExitCode {
 }
 
 fn core_path() -> Result<PathBuf, String> {
-    let me = std::env::current_exe().map_err(|e| format!("cannot locate the iob executable: {e}"))?;
+    let me =
+        std::env::current_exe().map_err(|e| format!("cannot locate the iob executable: {e}"))?;
     let core = me.with_file_name("iob-core");
     if core.is_file() {
         Ok(core)
     } else {
-        Err(format!("{} is missing; build it with: make build", core.display()))
+        Err(format!(
+            "{} is missing; build it with: make build",
+            core.display()
+        ))
     }
 }

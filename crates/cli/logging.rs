@@ -19,7 +19,9 @@ pub fn init(args: &LogArgs) {
         None => EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info")),
     };
     // Logs go to stderr so that stdout stays machine-readable (JSON results, replay lines).
-    let builder = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr);
+    let builder = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr);
     if args.json {
         builder.json().init();
     } else {

@@ -9,7 +9,11 @@ mod logging;
 mod train_cmd;
 
 #[derive(Parser)]
-#[command(name = "iob", version, about = "Multi-policy reuse (IOB) on Meta-World, as a distributed actor-learner system")]
+#[command(
+    name = "iob",
+    version,
+    about = "Multi-policy reuse (IOB) on Meta-World, as a distributed actor-learner system"
+)]
 struct Cli {
     #[command(flatten)]
     log: logging::LogArgs,
@@ -30,7 +34,9 @@ fn main() -> std::process::ExitCode {
     // A bug must still read as a message, not a backtrace; RUST_BACKTRACE=1 brings it back.
     if std::env::var_os("RUST_BACKTRACE").is_none() {
         std::panic::set_hook(Box::new(|info| {
-            eprintln!("error: internal error: {info}\n(set RUST_BACKTRACE=1 for a backtrace and please report it)");
+            eprintln!(
+                "error: internal error: {info}\n(set RUST_BACKTRACE=1 for a backtrace and please report it)"
+            );
         }));
     }
     let cli = Cli::parse();

@@ -29,10 +29,16 @@ pub struct TrainArgs {
 }
 
 pub fn run(args: TrainArgs) -> Result<()> {
-    let options = TrainOptions { out: args.out.clone(), progress: !args.no_progress };
+    let options = TrainOptions {
+        out: args.out.clone(),
+        progress: !args.no_progress,
+    };
     let summary = match (&args.config, &args.resume) {
         (_, Some(dir)) => {
-            anyhow::ensure!(args.steps.is_none(), "--steps cannot change a resumed run; edit its config.toml");
+            anyhow::ensure!(
+                args.steps.is_none(),
+                "--steps cannot change a resumed run; edit its config.toml"
+            );
             resume(dir, &options)?
         }
         (Some(path), None) => {
@@ -40,7 +46,8 @@ pub fn run(args: TrainArgs) -> Result<()> {
             if let Some(steps) = args.steps {
                 config.run.total_env_steps = steps;
             }
-            train(&config, &options).with_context(|| format!("training with {} failed", path.display()))?
+            train(&config, &options)
+                .with_context(|| format!("training with {} failed", path.display()))?
         }
         (None, None) => unreachable!("clap requires --config or --resume"),
     };

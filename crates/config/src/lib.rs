@@ -91,7 +91,10 @@ pub struct EnvSection {
 
 impl Default for EnvSection {
     fn default() -> Self {
-        Self { task: "push-back-v3".into(), envs_per_actor: 1 }
+        Self {
+            task: "push-back-v3".into(),
+            envs_per_actor: 1,
+        }
     }
 }
 
@@ -264,20 +267,26 @@ impl RunConfig {
     /// Reads, parses and validates a config file.
     pub fn load(path: impl AsRef<Path>) -> Result<Self, ConfigError> {
         let path = path.as_ref();
-        let text = std::fs::read_to_string(path)
-            .map_err(|source| ConfigError::Read { path: path.to_owned(), source })?;
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.to_owned(),
+            source,
+        })?;
         Self::parse(&text, path)
     }
 
     /// Parses and validates TOML text; `origin` names the file in errors.
     pub fn parse(text: &str, origin: &Path) -> Result<Self, ConfigError> {
-        let config: RunConfig = toml::from_str(text)
-            .map_err(|err| ConfigError::Parse { path: origin.to_owned(), message: err.to_string() })?;
-        config.validate().map_err(|(key, message)| ConfigError::Invalid {
+        let config: RunConfig = toml::from_str(text).map_err(|err| ConfigError::Parse {
             path: origin.to_owned(),
-            key,
-            message,
+            message: err.to_string(),
         })?;
+        config
+            .validate()
+            .map_err(|(key, message)| ConfigError::Invalid {
+                path: origin.to_owned(),
+                key,
+                message,
+            })?;
         Ok(config)
     }
 

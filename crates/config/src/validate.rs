@@ -8,26 +8,47 @@ use crate::{AgentConfig, DistributedConfig, RunConfig, RunSection, SourceConfig}
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
     #[error("cannot read config file {path}: {source}")]
-    Read { path: PathBuf, source: std::io::Error },
+    Read {
+        path: PathBuf,
+        source: std::io::Error,
+    },
     #[error("config file {path}: {message}")]
     Parse { path: PathBuf, message: String },
     #[error("config file {path}: `{key}` {message}")]
-    Invalid { path: PathBuf, key: String, message: String },
+    Invalid {
+        path: PathBuf,
+        key: String,
+        message: String,
+    },
 }
 
 /// A failed check: the dotted key and what is wrong with it.
 type Invalid = (String, String);
 
 fn check(ok: bool, key: &str, message: impl Into<String>) -> Result<(), Invalid> {
-    if ok { Ok(()) } else { Err((key.to_owned(), message.into())) }
+    if ok {
+        Ok(())
+    } else {
+        Err((key.to_owned(), message.into()))
+    }
 }
 
 fn positive(value: f64, key: &str) -> Result<(), Invalid> {
-    check(value.is_finite() && value > 0.0, key, format!("must be a positive number, got {value}"))
+    check(
+        value.is_finite() && value > 0.0,
+        key,
+        format!("must be a positive number, got {value}"),
+    )
 }
 
 fn in_unit_interval(value: f64, key: &str, open_right: bool) -> Result<(), Invalid> {
-    let ok = value.is_finite() && value >= 0.0 && if open_right { value < 1.0 } else { value <= 1.0 };
+    let ok = value.is_finite()
+        && value >= 0.0
+        && if open_right {
+            value < 1.0
+        } else {
+            value <= 1.0
+        };
     let range = if open_right { "[0, 1)" } else { "[0, 1]" };
     check(ok, key, format!("must be in {range}, got {value}"))
 }
@@ -35,8 +56,16 @@ fn in_unit_interval(value: f64, key: &str, open_right: bool) -> Result<(), Inval
 impl RunConfig {
     pub(crate) fn validate(&self) -> Result<(), Invalid> {
         self.run.validate()?;
-        check(!self.env.task.is_empty(), "env.task", "must name a task (see `iob env list`)")?;
-        check(self.env.envs_per_actor >= 1, "env.envs_per_actor", "must be at least 1")?;
+        check(
+            !self.env.task.is_empty(),
+            "env.task",
+            "must name a task (see `iob env list`)",
+        )?;
+        check(
+            self.env.envs_per_actor >= 1,
+            "env.envs_per_actor",
+            "must be at least 1",
+        )?;
         self.agent.validate()?;
         for (i, source) in self.sources.iter().enumerate() {
             source.validate(i)?;
@@ -58,7 +87,11 @@ impl RunConfig {
 impl RunSection {
     fn validate(&self) -> Result<(), Invalid> {
         check(!self.name.is_empty(), "run.name", "must not be empty")?;
-        check(self.total_env_steps > 0, "run.total_env_steps", "must be positive")?;
+        check(
+            self.total_env_steps > 0,
+            "run.total_env_steps",
+            "must be positive",
+        )?;
         check(self.log_every > 0, "run.log_every", "must be positive")?;
         check(
             self.eval_every == 0 || self.eval_episodes > 0,
@@ -67,8 +100,18 @@ impl RunSection {
         )?;
         let device_ok = self.device == "cpu"
             || self.device == "cuda"
-            || self.device.strip_prefix("cuda:").is_some_and(|n| n.parse::<usize>().is_ok());
-        check(device_ok, "run.device", format!("must be \"cpu\", \"cuda\" or \"cuda:N\", got {:?}", self.device))
+            || self
+                .device
+                .strip_prefix("cuda:")
+                .is_some_and(|n| n.parse::<usize>().is_ok());
+        check(
+            device_ok,
+            "run.device",
+            format!(
+                "must be \"cpu\", \"cuda\" or \"cuda:N\", got {:?}",
+                self.device
+            ),
+        )
     }
 }
 
@@ -85,27 +128,51 @@ impl AgentConfig {
             "must list at least one positive layer width",
         )?;
         check(self.critics >= 1, "agent.critics", "must be at least 1")?;
-        check(self.batch_size >= 1, "agent.batch_size", "must be at least 1")?;
+        check(
+            self.batch_size >= 1,
+            "agent.batch_size",
+            "must be at least 1",
+        )?;
         positive(self.learning_rate, "agent.learning_rate")?;
         in_unit_interval(self.gamma, "agent.gamma", true)?;
-        check(self.tau > 0.0 && self.tau <= 1.0, "agent.tau", format!("must be in (0, 1], got {}", self.tau))?;
+        check(
+            self.tau > 0.0 && self.tau <= 1.0,
+            "agent.tau",
+            format!("must be in (0, 1], got {}", self.tau),
+        )?;
         positive(self.init_alpha, "agent.init_alpha")?;
         if let Some(h) = self.target_entropy {
             check(h.is_finite(), "agent.target_entropy", "must be finite")?;
         }
         check(
-            self.log_std_min.is_finite() && self.log_std_max.is_finite() && self.log_std_min < self.log_std_max,
+            self.log_std_min.is_finite()
+                && self.log_std_max.is_finite()
+                && self.log_std_min < self.log_std_max,
             "agent.log_std_min",
-            format!("must be below agent.log_std_max ({} >= {})", self.log_std_min, self.log_std_max),
+            format!(
+                "must be below agent.log_std_max ({} >= {})",
+                self.log_std_min, self.log_std_max
+            ),
         )?;
-        check(self.beta.is_finite() && self.beta >= 0.0, "agent.beta", format!("must be >= 0, got {}", self.beta))?;
+        check(
+            self.beta.is_finite() && self.beta >= 0.0,
+            "agent.beta",
+            format!("must be >= 0, got {}", self.beta),
+        )?;
         in_unit_interval(self.epsilon, "agent.epsilon", false)?;
-        check(self.guidance_samples >= 1, "agent.guidance_samples", "must be at least 1")?;
+        check(
+            self.guidance_samples >= 1,
+            "agent.guidance_samples",
+            "must be at least 1",
+        )?;
         positive(self.updates_per_step, "agent.updates_per_step")?;
         check(
             self.replay_capacity >= self.batch_size,
             "agent.replay_capacity",
-            format!("must hold at least one batch ({} < batch_size {})", self.replay_capacity, self.batch_size),
+            format!(
+                "must hold at least one batch ({} < batch_size {})",
+                self.replay_capacity, self.batch_size
+            ),
         )
     }
 }
@@ -114,7 +181,11 @@ impl SourceConfig {
     fn validate(&self, index: usize) -> Result<(), Invalid> {
         match self {
             SourceConfig::Scripted { task, sigma, clip } => {
-                check(!task.is_empty(), &format!("sources[{index}].task"), "must name a task")?;
+                check(
+                    !task.is_empty(),
+                    &format!("sources[{index}].task"),
+                    "must name a task",
+                )?;
                 positive(*sigma, &format!("sources[{index}].sigma"))?;
                 check(
                     clip.is_finite() && *clip > 0.0 && *clip < 1.0,
@@ -137,11 +208,22 @@ impl DistributedConfig {
         check(
             self.listen.parse::<std::net::SocketAddr>().is_ok(),
             "distributed.listen",
-            format!("must be an address like 127.0.0.1:50051, got {:?}", self.listen),
+            format!(
+                "must be an address like 127.0.0.1:50051, got {:?}",
+                self.listen
+            ),
         )?;
         check(self.actors >= 1, "distributed.actors", "must be at least 1")?;
-        check(self.batch_transitions >= 1, "distributed.batch_transitions", "must be at least 1")?;
-        check(self.weights_every >= 1, "distributed.weights_every", "must be at least 1")?;
+        check(
+            self.batch_transitions >= 1,
+            "distributed.batch_transitions",
+            "must be at least 1",
+        )?;
+        check(
+            self.weights_every >= 1,
+            "distributed.weights_every",
+            "must be at least 1",
+        )?;
         positive(self.samples_per_insert, "distributed.samples_per_insert")?;
         positive(self.rate_tolerance, "distributed.rate_tolerance")?;
         check(
@@ -183,16 +265,23 @@ mod tests {
     #[test]
     fn unknown_keys_name_the_key_and_the_file() {
         let err = parse("[agent]\nbatchsize = 3\n").unwrap_err();
-        assert!(err.contains("test.toml") && err.contains("batchsize"), "{err}");
+        assert!(
+            err.contains("test.toml") && err.contains("batchsize"),
+            "{err}"
+        );
     }
 
     #[test]
     fn out_of_range_values_name_the_key() {
         let err = parse(&format!("{SOURCES}[agent]\nepsilon = 1.5\n")).unwrap_err();
-        assert!(err.contains("`agent.epsilon`") && err.contains("1.5"), "{err}");
+        assert!(
+            err.contains("`agent.epsilon`") && err.contains("1.5"),
+            "{err}"
+        );
         let err = parse(&format!("{SOURCES}[agent]\ngamma = 1.0\n")).unwrap_err();
         assert!(err.contains("`agent.gamma`"), "{err}");
-        let err = parse("[[sources]]\nkind = \"scripted\"\ntask = \"push-v3\"\nclip = 1.0\n").unwrap_err();
+        let err = parse("[[sources]]\nkind = \"scripted\"\ntask = \"push-v3\"\nclip = 1.0\n")
+            .unwrap_err();
         assert!(err.contains("`sources[0].clip`"), "{err}");
         let err = parse(&format!("{SOURCES}[distributed]\nlisten = \"nowhere\"\n")).unwrap_err();
         assert!(err.contains("`distributed.listen`"), "{err}");
@@ -200,8 +289,16 @@ mod tests {
 
     #[test]
     fn algorithms_and_sources_must_agree() {
-        assert!(parse("[agent]\nalgorithm = \"iob\"\n").unwrap_err().contains("needs at least one"));
-        assert!(parse(&format!("{SOURCES}[agent]\nalgorithm = \"sac\"\n")).unwrap_err().contains("must be empty"));
+        assert!(
+            parse("[agent]\nalgorithm = \"iob\"\n")
+                .unwrap_err()
+                .contains("needs at least one")
+        );
+        assert!(
+            parse(&format!("{SOURCES}[agent]\nalgorithm = \"sac\"\n"))
+                .unwrap_err()
+                .contains("must be empty")
+        );
         let c = parse("[agent]\nalgorithm = \"sac\"\n").unwrap();
         assert_eq!(c.agent.effective_epsilon(), 0.0);
     }

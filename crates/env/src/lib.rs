@@ -40,7 +40,10 @@ pub enum EnvError {
 /// Checks an action's length and values; shared so every environment rejects bad input alike.
 pub fn check_action(action: &[f64], expected: usize) -> Result<(), EnvError> {
     if action.len() != expected {
-        return Err(EnvError::ActionLength { expected, got: action.len() });
+        return Err(EnvError::ActionLength {
+            expected,
+            got: action.len(),
+        });
     }
     if let Some((index, &value)) = action.iter().enumerate().find(|(_, v)| !v.is_finite()) {
         return Err(EnvError::NonFiniteAction { index, value });

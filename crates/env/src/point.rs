@@ -4,7 +4,7 @@
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use crate::{Environment, EnvError, Step, check_action};
+use crate::{EnvError, Environment, Step, check_action};
 
 /// Point-mass reaching task.
 ///
@@ -112,7 +112,10 @@ mod tests {
         let mut succeeded = false;
         for _ in 0..env.max_episode_steps() {
             let d = [obs[2] - obs[0], obs[3] - obs[1]];
-            let a: Vec<f64> = d.iter().map(|x| (x / PointReach::STEP_SCALE).clamp(-1.0, 1.0)).collect();
+            let a: Vec<f64> = d
+                .iter()
+                .map(|x| (x / PointReach::STEP_SCALE).clamp(-1.0, 1.0))
+                .collect();
             let step = env.step(&a).unwrap();
             succeeded |= step.success;
             obs = step.obs;
@@ -127,7 +130,13 @@ mod tests {
     fn bad_actions_are_refused_with_the_offending_value() {
         let mut env = PointReach::new(0);
         env.reset().unwrap();
-        assert!(matches!(env.step(&[0.0]), Err(EnvError::ActionLength { expected: 2, got: 1 })));
+        assert!(matches!(
+            env.step(&[0.0]),
+            Err(EnvError::ActionLength {
+                expected: 2,
+                got: 1
+            })
+        ));
         let err = env.step(&[0.0, f64::NAN]).unwrap_err();
         assert!(err.to_string().contains("action value 1 is NaN"), "{err}");
     }

@@ -1,6 +1,6 @@
 //! V independent copies of one environment, stepped in lock-step by one actor.
 
-use crate::{Environment, EnvError, Step};
+use crate::{EnvError, Environment, Step};
 
 /// A vector of environments with independent seeds; a finished episode resets at once, so
 /// every `step` returns one transition per environment.
@@ -69,7 +69,11 @@ impl<E: Environment> VecEnv<E> {
         let mut out = Vec::with_capacity(self.envs.len());
         for ((env, obs), action) in self.envs.iter_mut().zip(&mut self.obs).zip(actions) {
             let step = env.step(action)?;
-            let next_obs = if step.terminated || step.truncated { env.reset()? } else { step.obs.clone() };
+            let next_obs = if step.terminated || step.truncated {
+                env.reset()?
+            } else {
+                step.obs.clone()
+            };
             *obs = next_obs.clone();
             out.push(VecStep { step, next_obs });
         }
@@ -95,7 +99,8 @@ mod tests {
         assert_ne!(s[0].next_obs, s[0].step.obs, "reset after truncation");
         assert!(v.step(&zero[..2]).is_err());
 
-        let fresh = VecEnv::new((0..3).map(|_| PointReach::with_horizon(0, 2)).collect(), 99).unwrap();
+        let fresh =
+            VecEnv::new((0..3).map(|_| PointReach::with_horizon(0, 2)).collect(), 99).unwrap();
         v.reseed(99).unwrap();
         assert_eq!(v.observations(), fresh.observations());
     }

@@ -13,7 +13,8 @@ pub fn make_env(task: &str) -> Result<Box<dyn Environment>> {
     if task == POINT_TASK {
         return Ok(Box::new(PointReach::new(0)));
     }
-    let env = iob_metaworld::make(task).with_context(|| format!("cannot build environment {task:?}"))?;
+    let env =
+        iob_metaworld::make(task).with_context(|| format!("cannot build environment {task:?}"))?;
     Ok(Box::new(env))
 }
 
@@ -22,7 +23,9 @@ pub fn make_env(task: &str) -> Result<Box<dyn Environment>> {
 pub fn scripted_policy(task: &str) -> Option<ScriptedFn> {
     if task == POINT_TASK {
         return Some(Box::new(|obs: &[f64]| {
-            (0..2).map(|i| ((obs[2 + i] - obs[i]) / PointReach::STEP_SCALE).clamp(-1.0, 1.0)).collect()
+            (0..2)
+                .map(|i| ((obs[2 + i] - obs[i]) / PointReach::STEP_SCALE).clamp(-1.0, 1.0))
+                .collect()
         }));
     }
     let policy = iob_metaworld::policies::policy_for(task).ok()?;
@@ -30,8 +33,13 @@ pub fn scripted_policy(task: &str) -> Option<ScriptedFn> {
 }
 
 /// The run's source policies, built for an environment of the given sizes.
-pub fn make_sources(config: &RunConfig, obs_dim: usize, act_dim: usize) -> Result<Vec<Box<dyn SourcePolicy>>> {
+pub fn make_sources(
+    config: &RunConfig,
+    obs_dim: usize,
+    act_dim: usize,
+) -> Result<Vec<Box<dyn SourcePolicy>>> {
     let device = iob_agent::parse_device(&config.run.device)?;
     let mut lookup = scripted_policy;
-    iob_agent::build_sources(&config.sources, obs_dim, act_dim, device, &mut lookup).context("cannot build the source policies")
+    iob_agent::build_sources(&config.sources, obs_dim, act_dim, device, &mut lookup)
+        .context("cannot build the source policies")
 }

@@ -26,12 +26,16 @@ impl RunDir {
                     .duration_since(std::time::UNIX_EPOCH)
                     .map(|d| d.as_secs())
                     .unwrap_or(0);
-                config.run.out_dir.join(format!("{}-{stamp}", config.run.name))
+                config
+                    .run
+                    .out_dir
+                    .join(format!("{}-{stamp}", config.run.name))
             }
         };
         let dir = Self { root };
         for sub in [dir.root.clone(), dir.checkpoints(), dir.logs()] {
-            fs::create_dir_all(&sub).with_context(|| format!("cannot create run folder {}", sub.display()))?;
+            fs::create_dir_all(&sub)
+                .with_context(|| format!("cannot create run folder {}", sub.display()))?;
         }
         write_atomic(&dir.root.join("config.toml"), config.to_toml().as_bytes())?;
         Ok(dir)
@@ -39,8 +43,14 @@ impl RunDir {
 
     /// Opens an existing run folder (for resume).
     pub fn open(root: &Path) -> Result<Self> {
-        anyhow::ensure!(root.join("config.toml").is_file(), "{} is not a run folder (no config.toml)", root.display());
-        Ok(Self { root: root.to_owned() })
+        anyhow::ensure!(
+            root.join("config.toml").is_file(),
+            "{} is not a run folder (no config.toml)",
+            root.display()
+        );
+        Ok(Self {
+            root: root.to_owned(),
+        })
     }
 
     pub fn root(&self) -> &Path {
@@ -58,7 +68,8 @@ impl RunDir {
 
     /// Writes `summary.json` atomically.
     pub fn write_summary(&self, summary: &impl Serialize) -> Result<()> {
-        let text = serde_json::to_vec_pretty(summary).context("cannot serialise the run summary")?;
+        let text =
+            serde_json::to_vec_pretty(summary).context("cannot serialise the run summary")?;
         write_atomic(&self.root.join("summary.json"), &text)
     }
 }
@@ -67,8 +78,10 @@ impl RunDir {
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     let tmp = path.with_extension("tmp");
     {
-        let mut f = File::create(&tmp).with_context(|| format!("cannot write {}", tmp.display()))?;
-        f.write_all(bytes).with_context(|| format!("cannot write {}", tmp.display()))?;
+        let mut f =
+            File::create(&tmp).with_context(|| format!("cannot write {}", tmp.display()))?;
+        f.write_all(bytes)
+            .with_context(|| format!("cannot write {}", tmp.display()))?;
         f.sync_all().ok();
     }
     fs::rename(&tmp, path).with_context(|| format!("cannot move {} into place", path.display()))
@@ -84,15 +97,21 @@ pub struct CsvLog {
 
 impl CsvLog {
     pub fn open(path: PathBuf) -> Result<Self> {
-        let existing_header = fs::read_to_string(&path)
-            .ok()
-            .and_then(|t| t.lines().next().map(|h| h.split(',').map(str::to_owned).collect::<Vec<_>>()));
+        let existing_header = fs::read_to_string(&path).ok().and_then(|t| {
+            t.lines()
+                .next()
+                .map(|h| h.split(',').map(str::to_owned).collect::<Vec<_>>())
+        });
         let file = OpenOptions::new()
             .create(true)
             .append(true)
             .open(&path)
             .with_context(|| format!("cannot open metrics file {}", path.display()))?;
-        Ok(Self { path, out: BufWriter::new(file), columns: existing_header })
+        Ok(Self {
+            path,
+            out: BufWriter::new(file),
+            columns: existing_header,
+        })
     }
 
     /// Appends one row of `(column, value)` pairs.
@@ -104,18 +123,29 @@ impl CsvLog {
                 self.columns = Some(header);
             }
             Some(columns) => {
-                let same = columns.len() == row.len() && columns.iter().zip(row).all(|(c, (k, _))| c == k);
-                anyhow::ensure!(same, "metrics row for {} has columns that differ from its header", self.path.display());
+                let same =
+                    columns.len() == row.len() && columns.iter().zip(row).all(|(c, (k, _))| c == k);
+                anyhow::ensure!(
+                    same,
+                    "metrics row for {} has columns that differ from its header",
+                    self.path.display()
+                );
             }
         }
         let values: Vec<String> = row.iter().map(|(_, v)| format_value(*v)).collect();
         writeln!(self.out, "{}", values.join(","))?;
-        self.out.flush().with_context(|| format!("cannot write {}", self.path.display()))
+        self.out
+            .flush()
+            .with_context(|| format!("cannot write {}", self.path.display()))
     }
 }
 
 fn format_value(v: f64) -> String {
-    if v.fract() == 0.0 && v.abs() < 1e15 { format!("{}", v as i64) } else { format!("{v}") }
+    if v.fract() == 0.0 && v.abs() < 1e15 {
+        format!("{}", v as i64)
+    } else {
+        format!("{v}")
+    }
 }
 
 #[cfg(test)]
@@ -133,7 +163,10 @@ mod tests {
         let mut log = CsvLog::open(path.clone()).unwrap();
         log.write(&[("step", 2.0), ("loss", 0.25)]).unwrap();
         assert!(log.write(&[("step", 3.0)]).is_err());
-        assert_eq!(fs::read_to_string(&path).unwrap(), "step,loss\n1,0.5\n2,0.25\n");
+        assert_eq!(
+            fs::read_to_string(&path).unwrap(),
+            "step,loss\n1,0.5\n2,0.25\n"
+        );
     }
 
     #[test]

@@ -79,14 +79,19 @@ pub fn resume(run_dir: &Path, options: &TrainOptions) -> Result<TrainSummary> {
     let config = RunConfig::load(run.root().join("config.toml"))?;
     let checkpoint = run.checkpoints().join(LATEST);
     if !checkpoint.is_file() {
-        bail!("{} has no checkpoint to resume from ({} is missing)", run_dir.display(), checkpoint.display());
+        bail!(
+            "{} has no checkpoint to resume from ({} is missing)",
+            run_dir.display(),
+            checkpoint.display()
+        );
     }
     Trainer::new(config, run, Some(checkpoint))?.run(options)
 }
 
 /// Seed of the environments after the boundary at `env_steps`: distinct per boundary.
 fn boundary_seed(seed: u64, env_steps: u64) -> u64 {
-    seed.wrapping_mul(0x9E37_79B9_7F4A_7C15).wrapping_add(env_steps.wrapping_mul(0xD1B5_4A32_D192_ED03))
+    seed.wrapping_mul(0x9E37_79B9_7F4A_7C15)
+        .wrapping_add(env_steps.wrapping_mul(0xD1B5_4A32_D192_ED03))
 }
 
 struct Trainer {
@@ -112,14 +117,25 @@ impl Trainer {
         iob_agent::set_threads(config.run.threads);
         let device = iob_agent::parse_device(&config.run.device)?;
         let n = config.env.envs_per_actor;
-        let envs: Vec<Box<dyn Environment>> = (0..n).map(|_| make_env(&config.env.task)).collect::<Result<_>>()?;
+        let envs: Vec<Box<dyn Environment>> = (0..n)
+            .map(|_| make_env(&config.env.task))
+            .collect::<Result<_>>()?;
         let (obs_dim, act_dim) = (envs[0].obs_dim(), envs[0].action_dim());
         let sources = make_sources(&config, obs_dim, act_dim)?;
-        let mut agent = Agent::new(&config.agent, obs_dim, act_dim, sources, device, config.run.seed)
-            .context("cannot build the agent")?;
+        let mut agent = Agent::new(
+            &config.agent,
+            obs_dim,
+            act_dim,
+            sources,
+            device,
+            config.run.seed,
+        )
+        .context("cannot build the agent")?;
         let mut state = TrainerState::default();
         if let Some(path) = &checkpoint {
-            agent.load_checkpoint(path).with_context(|| format!("cannot resume from {}", path.display()))?;
+            agent
+                .load_checkpoint(path)
+                .with_context(|| format!("cannot resume from {}", path.display()))?;
             let text = std::fs::read_to_string(run.checkpoints().join(TRAINER_STATE))
                 .context("the checkpoint has no trainer.json beside it")?;
             state = serde_json::from_str(&text).context("trainer.json is corrupt")?;
@@ -134,7 +150,11 @@ impl Trainer {
         let eval_env = make_env(&config.env.task)?;
         let candidate_names = match agent.source_names() {
             names if names.is_empty() => Vec::new(),
-            names => names.into_iter().chain(["target".to_owned()]).map(|n| format!("guidance_{n}")).collect(),
+            names => names
+                .into_iter()
+                .chain(["target".to_owned()])
+                .map(|n| format!("guidance_{n}"))
+                .collect(),
         };
         Ok(Self {
             episode_steps: vec![0; n],
@@ -180,15 +200,31 @@ impl Trainer {
             let t = self.state.env_steps;
             progress.set_position(t.min(total));
 
-            if cfg.run.eval_every > 0 && t / cfg.run.eval_every > (t - self.envs.len() as u64) / cfg.run.eval_every {
+            if cfg.run.eval_every > 0
+                && t / cfg.run.eval_every > (t - self.envs.len() as u64) / cfg.run.eval_every
+            {
                 let r = self.evaluate(t)?;
-                eval_log.write(&[("env_step", t as f64), ("success_rate", r.success_rate), ("mean_return", r.mean_return)])?;
+                eval_log.write(&[
+                    ("env_step", t as f64),
+                    ("success_rate", r.success_rate),
+                    ("mean_return", r.mean_return),
+                ])?;
                 progress.set_message(format!("success {:.2}", r.success_rate));
-                tracing::info!(env_step = t, success_rate = r.success_rate, mean_return = r.mean_return, "evaluation");
+                tracing::info!(
+                    env_step = t,
+                    success_rate = r.success_rate,
+                    mean_return = r.mean_return,
+                    "evaluation"
+                );
             }
             if t / cfg.run.log_every > (t - self.envs.len() as u64) / cfg.run.log_every {
                 let elapsed = started.elapsed().as_secs_f64().max(1e-9);
-                update_log.write(&window.row(t, self.agent.updates(), (t - start_steps) as f64 / elapsed, &self.candidate_names))?;
+                update_log.write(&window.row(
+                    t,
+                    self.agent.updates(),
+                    (t - start_steps) as f64 / elapsed,
+                    &self.candidate_names,
+                ))?;
                 window = MetricsWindow::default();
             }
             let at_boundary = self.episode_steps.iter().all(|&s| s == 0);
@@ -204,7 +240,10 @@ impl Trainer {
         }
         progress.finish_and_clear();
 
-        let evaluated_now = self.state.last_eval.is_some_and(|(t, _)| t == self.state.env_steps);
+        let evaluated_now = self
+            .state
+            .last_eval
+            .is_some_and(|(t, _)| t == self.state.env_steps);
         let final_eval = if interrupted || cfg.run.eval_episodes == 0 {
             None
         } else if evaluated_now {
@@ -285,7 +324,8 @@ impl Trainer {
         }
         if self.episode_steps.iter().all(|&s| s == 0) {
             // An episode boundary for every environment: reseed (see the module comment).
-            self.envs.reseed(boundary_seed(self.config.run.seed, self.state.env_steps))?;
+            self.envs
+                .reseed(boundary_seed(self.config.run.seed, self.state.env_steps))?;
         }
         if self.agent.ready_to_update() {
             self.state.update_credit += self.config.agent.updates_per_step * self.envs.len() as f64;
@@ -299,12 +339,21 @@ impl Trainer {
     }
 
     fn evaluate(&mut self, t: u64) -> Result<EvalResult> {
-        self.eval_env.seed(boundary_seed(self.config.run.seed ^ 0xE7A1, t));
-        let r = evaluate(&mut self.agent, &mut self.eval_env, self.config.run.eval_episodes)?;
+        self.eval_env
+            .seed(boundary_seed(self.config.run.seed ^ 0xE7A1, t));
+        let r = evaluate(
+            &mut self.agent,
+            &mut self.eval_env,
+            self.config.run.eval_episodes,
+        )?;
         if r.success_rate > 0.0 && self.state.first_success_step.is_none() {
             self.state.first_success_step = Some(t);
         }
-        self.state.best_success = Some(self.state.best_success.map_or(r.success_rate, |b| b.max(r.success_rate)));
+        self.state.best_success = Some(
+            self.state
+                .best_success
+                .map_or(r.success_rate, |b| b.max(r.success_rate)),
+        );
         self.state.last_eval = Some((t, r.success_rate));
         self.last_eval_result = Some(r);
         Ok(r)
@@ -383,7 +432,13 @@ impl MetricsWindow {
         }
     }
 
-    fn row<'a>(&self, t: u64, updates: u64, steps_per_sec: f64, names: &'a [String]) -> Vec<(&'a str, f64)> {
+    fn row<'a>(
+        &self,
+        t: u64,
+        updates: u64,
+        steps_per_sec: f64,
+        names: &'a [String],
+    ) -> Vec<(&'a str, f64)> {
         let n = self.updates.max(1) as f64;
         let mut row = vec![
             ("env_step", t as f64),
@@ -397,12 +452,18 @@ impl MetricsWindow {
             ("q_mean", self.q_mean / n),
             ("q_min", self.q_min / n),
             ("q_max", self.q_max / n),
-            ("behavior_guided_fraction", self.guided as f64 / self.env_steps.max(1) as f64),
+            (
+                "behavior_guided_fraction",
+                self.guided as f64 / self.env_steps.max(1) as f64,
+            ),
         ];
         let g = self.guidance_updates.max(1) as f64;
         // Figure 5: the fraction of states whose guidance was each candidate.
         for (i, name) in names.iter().enumerate() {
-            row.push((name.as_str(), self.guidance.get(i).copied().unwrap_or(0.0) / g));
+            row.push((
+                name.as_str(),
+                self.guidance.get(i).copied().unwrap_or(0.0) / g,
+            ));
         }
         row
     }

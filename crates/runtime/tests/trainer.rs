@@ -37,16 +37,33 @@ fn tiny_config() -> RunConfig {
 fn a_run_folder_holds_config_metrics_checkpoint_actor_and_summary() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("run");
-    let summary = train(&tiny_config(), &TrainOptions { out: Some(out.clone()), progress: false }).unwrap();
+    let summary = train(
+        &tiny_config(),
+        &TrainOptions {
+            out: Some(out.clone()),
+            progress: false,
+        },
+    )
+    .unwrap();
     assert_eq!(summary.env_steps, 600);
     assert!(summary.updates > 400, "{summary:?}");
-    for file in ["config.toml", "updates.csv", "eval.csv", "episodes.csv", "summary.json", "actor.safetensors"] {
+    for file in [
+        "config.toml",
+        "updates.csv",
+        "eval.csv",
+        "episodes.csv",
+        "summary.json",
+        "actor.safetensors",
+    ] {
         assert!(out.join(file).is_file(), "{file} missing");
     }
     assert!(out.join("checkpoints/latest.safetensors").is_file());
     let updates = std::fs::read_to_string(out.join("updates.csv")).unwrap();
     let header = updates.lines().next().unwrap();
-    assert!(header.contains("guidance_point-reach") && header.contains("guidance_target"), "{header}");
+    assert!(
+        header.contains("guidance_point-reach") && header.contains("guidance_target"),
+        "{header}"
+    );
     assert_eq!(updates.lines().count(), 1 + 6, "one row per 100 steps");
     // 600 steps / 50-step episodes * 2 envs... = 12 episodes, each logged once.
     let episodes = std::fs::read_to_string(out.join("episodes.csv")).unwrap();
@@ -58,28 +75,55 @@ fn resuming_from_a_checkpoint_continues_exactly() {
     let dir = tempfile::tempdir().unwrap();
     let straight = dir.path().join("straight");
     let config = tiny_config();
-    train(&config, &TrainOptions { out: Some(straight.clone()), progress: false }).unwrap();
+    train(
+        &config,
+        &TrainOptions {
+            out: Some(straight.clone()),
+            progress: false,
+        },
+    )
+    .unwrap();
 
     // The same run stopped at its first checkpoint, then resumed to the end.
     let split = dir.path().join("split");
     let mut first_half = config.clone();
     first_half.run.total_env_steps = 300;
-    train(&first_half, &TrainOptions { out: Some(split.clone()), progress: false }).unwrap();
+    train(
+        &first_half,
+        &TrainOptions {
+            out: Some(split.clone()),
+            progress: false,
+        },
+    )
+    .unwrap();
     std::fs::write(split.join("config.toml"), config.to_toml()).unwrap();
-    let summary = resume(&split, &TrainOptions { out: None, progress: false }).unwrap();
+    let summary = resume(
+        &split,
+        &TrainOptions {
+            out: None,
+            progress: false,
+        },
+    )
+    .unwrap();
     assert_eq!(summary.env_steps, 600);
 
     let a = std::fs::read(straight.join("actor.safetensors")).unwrap();
     let b = std::fs::read(split.join("actor.safetensors")).unwrap();
-    assert!(a == b, "the resumed run's final actor differs from the uninterrupted run's");
+    assert!(
+        a == b,
+        "the resumed run's final actor differs from the uninterrupted run's"
+    );
     let tail = |p: &std::path::Path| {
         let text = std::fs::read_to_string(p.join("updates.csv")).unwrap();
-        text.lines().filter(|l| l.starts_with("400,") || l.starts_with("600,")).map(|l| {
-            // steps_per_sec (column 3) is wall-clock; compare the rest.
-            let mut cols: Vec<&str> = l.split(',').collect();
-            cols.remove(2);
-            cols.join(",")
-        }).collect::<Vec<_>>()
+        text.lines()
+            .filter(|l| l.starts_with("400,") || l.starts_with("600,"))
+            .map(|l| {
+                // steps_per_sec (column 3) is wall-clock; compare the rest.
+                let mut cols: Vec<&str> = l.split(',').collect();
+                cols.remove(2);
+                cols.join(",")
+            })
+            .collect::<Vec<_>>()
     };
     assert_eq!(tail(&straight), tail(&split));
 }
@@ -88,6 +132,8 @@ fn resuming_from_a_checkpoint_continues_exactly() {
 fn resume_refuses_a_folder_without_a_checkpoint() {
     let dir = tempfile::tempdir().unwrap();
     std::fs::write(dir.path().join("config.toml"), tiny_config().to_toml()).unwrap();
-    let err = resume(dir.path(), &TrainOptions::default()).unwrap_err().to_string();
+    let err = resume(dir.path(), &TrainOptions::default())
+        .unwrap_err()
+        .to_string();
     assert!(err.contains("no checkpoint to resume from"), "{err}");
 }
