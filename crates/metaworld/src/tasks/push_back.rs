@@ -244,3 +244,151 @@ impl Task for SawyerPushBackEnvV3 {
         (r.reward, info)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use crate::policies::policy_for;
+    use crate::tasks::make;
+
+    /// Python reference values (metaworld 3.1.1, MuJoCo 3.17, the `reset_mocap_welds` patch of
+    /// tests/parity/parity.py): `env._last_rand_vec = RAND_VEC` frozen, `env.reset()`, then
+    /// `env.step(policy.get_action(obs).astype(np.float64))` with the scripted policy; the
+    /// reward and info after steps 1, 60 and the first success (80).
+    const RAND_VEC: [f64; 6] = [-0.03, 0.83, 0.02, 0.02, 0.66, 0.02];
+    const PY_RESET_OBS: [f64; 39] = [
+        0.004739823634976289,
+        0.6013941794814435,
+        0.19510771686352352,
+        1.0,
+        -0.03,
+        0.83,
+        0.019968025349154553,
+        0.0,
+        0.0,
+        0.0,
+        1.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.004739823634976289,
+        0.6013941794814435,
+        0.19510771686352352,
+        1.0,
+        -0.03,
+        0.83,
+        0.019968025349154553,
+        0.0,
+        0.0,
+        0.0,
+        1.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.02,
+        0.66,
+        0.019968025349154553,
+    ];
+    /// (step, reward, info as success, near_object, grasp_success, grasp_reward,
+    /// in_place_reward, obj_to_target, unscaled_reward)
+    const PY_STEPS: [(usize, f64, [f64; 7]); 3] = [
+        (
+            1,
+            0.012502371783226931,
+            [
+                0.0,
+                0.0,
+                0.0,
+                0.013271883312178035,
+                0.17738149403261178,
+                0.17720045146669344,
+                0.012502371783226931,
+            ],
+        ),
+        (
+            60,
+            0.15067553858483737,
+            [
+                0.0,
+                1.0,
+                0.0,
+                0.5001974126249075,
+                0.17738149403261178,
+                0.17720045146669344,
+                0.15067553858483737,
+            ],
+        ),
+        (
+            80,
+            0.4359681252412128,
+            [
+                1.0,
+                1.0,
+                0.0,
+                0.44619977273107037,
+                0.9500311525116405,
+                0.06354641300906504,
+                0.4359681252412128,
+            ],
+        ),
+    ];
+    const FIRST_SUCCESS: usize = 80;
+    /// Parity runs show ~1e-15; anything near this bound is a real difference.
+    const TOL: f64 = 1e-12;
+
+    fn assert_close(got: &[f64], expected: &[f64], what: &str) {
+        assert_eq!(got.len(), expected.len(), "{what}: length");
+        for (i, (g, e)) in got.iter().zip(expected).enumerate() {
+            assert!((g - e).abs() <= TOL, "{what}[{i}]: {g} vs Python {e}");
+        }
+    }
+
+    #[test]
+    fn scripted_episode_matches_python() {
+        let mut env = make("push-back-v3").unwrap();
+        assert_close(
+            env.reset_with_rand_vec(&RAND_VEC).unwrap(),
+            &PY_RESET_OBS,
+            "reset obs",
+        );
+        let policy = policy_for("push-back-v3").unwrap();
+        let mut pins = PY_STEPS.iter();
+        let mut next = pins.next();
+        let mut first_success = None;
+        for t in 1..=FIRST_SUCCESS {
+            let action = policy.raw_action(env.obs());
+            let step = env.step_info(&action).unwrap();
+            if step.info.success > 0.0 && first_success.is_none() {
+                first_success = Some(t);
+            }
+            if let Some((_, reward, info)) = next.filter(|(at, _, _)| *at == t) {
+                let i = step.info;
+                let got = [
+                    i.success,
+                    i.near_object,
+                    i.grasp_success,
+                    i.grasp_reward,
+                    i.in_place_reward,
+                    i.obj_to_target,
+                    i.unscaled_reward,
+                ];
+                assert_close(
+                    &[step.reward],
+                    &[*reward],
+                    &format!("reward after step {t}"),
+                );
+                assert_close(&got, info, &format!("info after step {t}"));
+                next = pins.next();
+            }
+        }
+        assert!(next.is_none(), "not every pinned step was checked");
+        assert_eq!(first_success, Some(FIRST_SUCCESS));
+    }
+}

@@ -197,3 +197,151 @@ impl Task for SawyerPushWallEnvV3 {
         (r.reward, info)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use crate::policies::policy_for;
+    use crate::tasks::make;
+
+    /// Python reference values (metaworld 3.1.1, MuJoCo 3.17, the `reset_mocap_welds` patch of
+    /// tests/parity/parity.py): `env._last_rand_vec = RAND_VEC` frozen, `env.reset()`, then
+    /// `env.step(policy.get_action(obs).astype(np.float64))` with the scripted policy; the
+    /// reward and info after steps 1, 60 and the first success (73).
+    const RAND_VEC: [f64; 6] = [0.02, 0.62, 0.015, -0.03, 0.87, 0.015];
+    const PY_RESET_OBS: [f64; 39] = [
+        0.0047398237114848725,
+        0.6013941554408069,
+        0.1951077138533845,
+        1.0,
+        0.02,
+        0.62,
+        0.019967640699755554,
+        7.078246543736648e-05,
+        -5.1049721764891105e-05,
+        1.1606259236942807e-08,
+        0.9999999961918842,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0047398237114848725,
+        0.6013941554408069,
+        0.1951077138533845,
+        1.0,
+        0.02,
+        0.62,
+        0.019967640699755554,
+        7.078246543736648e-05,
+        -5.1049721764891105e-05,
+        1.1606259236942807e-08,
+        0.9999999961918842,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        -0.03,
+        0.87,
+        0.019967640699755554,
+    ];
+    /// (step, reward, info as success, near_object, grasp_success, grasp_reward,
+    /// in_place_reward, obj_to_target, unscaled_reward)
+    const PY_STEPS: [(usize, f64, [f64; 7]); 3] = [
+        (
+            1,
+            0.052647106540179255,
+            [
+                0.0,
+                0.0,
+                0.0,
+                0.026323553270089627,
+                0.14671293251867884,
+                0.2549504170418639,
+                0.052647106540179255,
+            ],
+        ),
+        (
+            60,
+            3.711981818636329,
+            [
+                0.0,
+                1.0,
+                0.0,
+                0.47869507994006466,
+                0.4685884807457773,
+                0.14050135918019388,
+                3.711981818636329,
+            ],
+        ),
+        (
+            73,
+            8.876421851311934,
+            [
+                1.0,
+                1.0,
+                0.0,
+                0.4849360189744918,
+                0.9688499377876499,
+                0.0652383037034031,
+                8.876421851311934,
+            ],
+        ),
+    ];
+    const FIRST_SUCCESS: usize = 73;
+    /// Parity runs show ~1e-15; anything near this bound is a real difference.
+    const TOL: f64 = 1e-12;
+
+    fn assert_close(got: &[f64], expected: &[f64], what: &str) {
+        assert_eq!(got.len(), expected.len(), "{what}: length");
+        for (i, (g, e)) in got.iter().zip(expected).enumerate() {
+            assert!((g - e).abs() <= TOL, "{what}[{i}]: {g} vs Python {e}");
+        }
+    }
+
+    #[test]
+    fn scripted_episode_matches_python() {
+        let mut env = make("push-wall-v3").unwrap();
+        assert_close(
+            env.reset_with_rand_vec(&RAND_VEC).unwrap(),
+            &PY_RESET_OBS,
+            "reset obs",
+        );
+        let policy = policy_for("push-wall-v3").unwrap();
+        let mut pins = PY_STEPS.iter();
+        let mut next = pins.next();
+        let mut first_success = None;
+        for t in 1..=FIRST_SUCCESS {
+            let action = policy.raw_action(env.obs());
+            let step = env.step_info(&action).unwrap();
+            if step.info.success > 0.0 && first_success.is_none() {
+                first_success = Some(t);
+            }
+            if let Some((_, reward, info)) = next.filter(|(at, _, _)| *at == t) {
+                let i = step.info;
+                let got = [
+                    i.success,
+                    i.near_object,
+                    i.grasp_success,
+                    i.grasp_reward,
+                    i.in_place_reward,
+                    i.obj_to_target,
+                    i.unscaled_reward,
+                ];
+                assert_close(
+                    &[step.reward],
+                    &[*reward],
+                    &format!("reward after step {t}"),
+                );
+                assert_close(&got, info, &format!("info after step {t}"));
+                next = pins.next();
+            }
+        }
+        assert!(next.is_none(), "not every pinned step was checked");
+        assert_eq!(first_success, Some(FIRST_SUCCESS));
+    }
+}
