@@ -134,6 +134,10 @@ impl Task for SawyerDrawerCloseEnvV3 {
     }
 
     fn reset_model(&mut self, base: &mut SawyerBase) -> Result<(), MetaWorldError> {
+        // Python's second `reset_model` run (see `Task::reset_model`) holds the hand with the
+        // drawer body where the first run moved it; here it is where the last episode left
+        // it. The hand never reaches the drawer then, and checked in Python the whole
+        // trajectory is bit for bit the same wherever the drawer stood during this.
         base.reset_hand();
 
         // Compute nightstand position.
