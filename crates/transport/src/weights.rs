@@ -53,7 +53,7 @@ impl WeightsBlob {
 
 /// `None` when `bytes` is not a multiple of 4 long.
 pub(crate) fn floats_from_le_bytes(bytes: &[u8]) -> Option<Vec<f32>> {
-    if bytes.len() % 4 != 0 {
+    if !bytes.len().is_multiple_of(4) {
         return None;
     }
     Some(
