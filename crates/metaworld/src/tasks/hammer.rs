@@ -184,3 +184,146 @@ impl Task for SawyerHammerEnvV3 {
         (r.reward, info)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use crate::policies::policy_for;
+    use crate::tasks::make;
+
+    /// Python reference values (metaworld 3.1.1, MuJoCo 3.17, the `reset_mocap_welds` patch of
+    /// tests/parity/parity.py): `env._last_rand_vec = RAND_VEC` frozen, `env.reset()`, then
+    /// `env.step(policy.get_action(obs).astype(np.float64))` with the scripted policy; the
+    /// reward and info after steps 1, 60 and the first success (62).
+    const RAND_VEC: [f64; 3] = [0.05, 0.45, 0.0];
+    const PY_RESET_OBS: [f64; 39] = [
+        0.004836735954382988,
+        0.40023321323139055,
+        0.19566897219343954,
+        1.0,
+        0.05,
+        0.45,
+        0.0,
+        0.9995562578834715,
+        2.985738396762322e-05,
+        -0.02978735358672692,
+        -9.090956102714572e-07,
+        0.24,
+        0.64,
+        0.11,
+        1.0,
+        0.0,
+        0.0,
+        0.0,
+        0.004836735954382988,
+        0.40023321323139055,
+        0.19566897219343954,
+        1.0,
+        0.05,
+        0.45,
+        0.0,
+        0.9995562578834715,
+        2.985738396762322e-05,
+        -0.02978735358672692,
+        -9.090956102714572e-07,
+        0.24,
+        0.64,
+        0.11,
+        1.0,
+        0.0,
+        0.0,
+        0.0,
+        0.24,
+        0.74,
+        0.11,
+    ];
+    /// (step, reward, info as success, near_object, grasp_success, grasp_reward,
+    /// in_place_reward, obj_to_target, unscaled_reward)
+    const PY_STEPS: [(usize, f64, [f64; 7]); 3] = [
+        (
+            1,
+            0.41870191074521096,
+            [
+                0.0,
+                0.9256041136941167,
+                0.0,
+                0.022915987345201887,
+                0.06775388470910888,
+                0.0,
+                0.41870191074521096,
+            ],
+        ),
+        (
+            60,
+            6.096477107466182,
+            [
+                0.0,
+                0.9084676331961802,
+                1.0,
+                0.8868628776672638,
+                0.8228333266350165,
+                0.0,
+                6.096477107466182,
+            ],
+        ),
+        (
+            62,
+            10.0,
+            [
+                1.0,
+                0.9045335108027193,
+                1.0,
+                0.8894614759827999,
+                0.9544280011609991,
+                0.0,
+                10.0,
+            ],
+        ),
+    ];
+    const FIRST_SUCCESS: usize = 62;
+    /// Parity runs show ~1e-15; anything near this bound is a real difference.
+    const TOL: f64 = 1e-12;
+
+    fn assert_close(got: &[f64], expected: &[f64], what: &str) {
+        assert_eq!(got.len(), expected.len(), "{what}: length");
+        for (i, (g, e)) in got.iter().zip(expected).enumerate() {
+            assert!((g - e).abs() <= TOL, "{what}[{i}]: {g} vs Python {e}");
+        }
+    }
+
+    #[test]
+    fn scripted_episode_matches_python() {
+        let mut env = make("hammer-v3").unwrap();
+        assert_close(
+            env.reset_with_rand_vec(&RAND_VEC).unwrap(),
+            &PY_RESET_OBS,
+            "reset obs",
+        );
+        let policy = policy_for("hammer-v3").unwrap();
+        let mut first_success = None;
+        let mut checked = 0;
+        for t in 1..=FIRST_SUCCESS {
+            let action = policy.raw_action(env.obs());
+            let step = env.step_info(&action).unwrap();
+            if step.info.success > 0.0 && first_success.is_none() {
+                first_success = Some(t);
+            }
+            if let Some((_, reward, info)) = PY_STEPS.iter().find(|(at, _, _)| *at == t) {
+                let i = step.info;
+                let got = [
+                    i.success,
+                    i.near_object,
+                    i.grasp_success,
+                    i.grasp_reward,
+                    i.in_place_reward,
+                    i.obj_to_target,
+                    i.unscaled_reward,
+                ];
+                assert_close(&[step.reward], &[*reward], &format!("reward at step {t}"));
+                assert_close(&got, info, &format!("info at step {t}"));
+                checked += 1;
+            }
+        }
+        assert_eq!(checked, PY_STEPS.len());
+        assert_eq!(first_success, Some(FIRST_SUCCESS), "first success");
+    }
+}

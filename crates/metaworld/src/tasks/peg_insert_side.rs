@@ -224,3 +224,138 @@ impl Task for SawyerPegInsertionSideEnvV3 {
         (r.reward, info)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use crate::policies::policy_for;
+    use crate::tasks::make;
+
+    /// Python reference values (metaworld 3.1.1, MuJoCo 3.17, the `reset_mocap_welds` patch of
+    /// tests/parity/parity.py): `env._last_rand_vec = RAND_VEC` frozen, `env.reset()`, then
+    /// `env.step(policy.get_action(obs).astype(np.float64))` with the scripted policy; the
+    /// reward and info after steps 1, 60 and the first success (79).
+    const RAND_VEC: [f64; 6] = [0.1, 0.6, 0.02, -0.3, 0.55, 0.0];
+    const PY_RESET_OBS: [f64; 39] = [
+        0.0047398237114848725,
+        0.6013941554408069,
+        0.1951077138533845,
+        1.0,
+        0.13000000195431285,
+        0.6,
+        0.029999994137059456,
+        -1.6890557173066678e-26,
+        9.771567242768652e-08,
+        -1.245746917955338e-33,
+        0.9999999999999952,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0047398237114848725,
+        0.6013941554408069,
+        0.1951077138533845,
+        1.0,
+        0.13000000195431285,
+        0.6,
+        0.029999994137059456,
+        -1.6890557173066678e-26,
+        9.771567242768652e-08,
+        -1.245746917955338e-33,
+        0.9999999999999952,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        -0.27,
+        0.55,
+        0.13,
+    ];
+    /// (step, reward, info as success, near_object, grasp_success, grasp_reward,
+    /// in_place_reward, obj_to_target, unscaled_reward)
+    const PY_STEPS: [(usize, f64, [f64; 7]); 3] = [
+        (
+            1,
+            0.014834646913111172,
+            [
+                0.0,
+                0.0,
+                0.0,
+                0.01695629796903604,
+                0.10599257030273761,
+                0.3634727678819312,
+                0.014834646913111172,
+            ],
+        ),
+        (
+            60,
+            2.8932886440439933,
+            [
+                0.0,
+                1.0,
+                0.0,
+                1.0,
+                0.3155481073406656,
+                0.2188242253220114,
+                2.8932886440439933,
+            ],
+        ),
+        (
+            79,
+            10.0,
+            [1.0, 1.0, 0.0, 1.0, 1.0, 0.06883766089786927, 10.0],
+        ),
+    ];
+    const FIRST_SUCCESS: usize = 79;
+    /// Parity runs show ~1e-15; anything near this bound is a real difference.
+    const TOL: f64 = 1e-12;
+
+    fn assert_close(got: &[f64], expected: &[f64], what: &str) {
+        assert_eq!(got.len(), expected.len(), "{what}: length");
+        for (i, (g, e)) in got.iter().zip(expected).enumerate() {
+            assert!((g - e).abs() <= TOL, "{what}[{i}]: {g} vs Python {e}");
+        }
+    }
+
+    #[test]
+    fn scripted_episode_matches_python() {
+        let mut env = make("peg-insert-side-v3").unwrap();
+        assert_close(
+            env.reset_with_rand_vec(&RAND_VEC).unwrap(),
+            &PY_RESET_OBS,
+            "reset obs",
+        );
+        let policy = policy_for("peg-insert-side-v3").unwrap();
+        let mut first_success = None;
+        let mut checked = 0;
+        for t in 1..=FIRST_SUCCESS {
+            let action = policy.raw_action(env.obs());
+            let step = env.step_info(&action).unwrap();
+            if step.info.success > 0.0 && first_success.is_none() {
+                first_success = Some(t);
+            }
+            if let Some((_, reward, info)) = PY_STEPS.iter().find(|(at, _, _)| *at == t) {
+                let i = step.info;
+                let got = [
+                    i.success,
+                    i.near_object,
+                    i.grasp_success,
+                    i.grasp_reward,
+                    i.in_place_reward,
+                    i.obj_to_target,
+                    i.unscaled_reward,
+                ];
+                assert_close(&[step.reward], &[*reward], &format!("reward at step {t}"));
+                assert_close(&got, info, &format!("info at step {t}"));
+                checked += 1;
+            }
+        }
+        assert_eq!(checked, PY_STEPS.len());
+        assert_eq!(first_success, Some(FIRST_SUCCESS), "first success");
+    }
+}

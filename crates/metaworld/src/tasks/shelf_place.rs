@@ -210,3 +210,146 @@ impl Task for SawyerShelfPlaceEnvV3 {
         (r.reward, info)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use crate::policies::policy_for;
+    use crate::tasks::make;
+
+    /// Python reference values (metaworld 3.1.1, MuJoCo 3.17, the `reset_mocap_welds` patch of
+    /// tests/parity/parity.py): `env._last_rand_vec = RAND_VEC` frozen, `env.reset()`, then
+    /// `env.step(policy.get_action(obs).astype(np.float64))` with the scripted policy; the
+    /// reward and info after steps 1, 60 and the first success (89).
+    const RAND_VEC: [f64; 6] = [0.05, 0.55, 0.02, -0.05, 0.85, 0.3];
+    const PY_RESET_OBS: [f64; 39] = [
+        0.004739823634976289,
+        0.6013941794814435,
+        0.19510771686352352,
+        1.0,
+        0.05,
+        0.55,
+        0.019968103353004144,
+        0.0,
+        0.0,
+        0.0,
+        1.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.004739823634976289,
+        0.6013941794814435,
+        0.19510771686352352,
+        1.0,
+        0.05,
+        0.55,
+        0.019968103353004144,
+        0.0,
+        0.0,
+        0.0,
+        1.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        -0.05,
+        0.85,
+        0.3,
+    ];
+    /// (step, reward, info as success, near_object, grasp_success, grasp_reward,
+    /// in_place_reward, obj_to_target, unscaled_reward)
+    const PY_STEPS: [(usize, f64, [f64; 7]); 3] = [
+        (
+            1,
+            0.0,
+            [
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                0.12507185604083199,
+                0.4223954003315355,
+                0.0,
+            ],
+        ),
+        (
+            60,
+            2.260138149194084,
+            [
+                0.0,
+                1.0,
+                1.0,
+                0.0,
+                0.2520276298388168,
+                0.29255856366877386,
+                2.260138149194084,
+            ],
+        ),
+        (
+            89,
+            6.63975717251596,
+            [
+                1.0,
+                1.0,
+                1.0,
+                0.6941486685410276,
+                0.9900805336260161,
+                0.06409310884104645,
+                6.63975717251596,
+            ],
+        ),
+    ];
+    const FIRST_SUCCESS: usize = 89;
+    /// Parity runs show ~1e-15; anything near this bound is a real difference.
+    const TOL: f64 = 1e-12;
+
+    fn assert_close(got: &[f64], expected: &[f64], what: &str) {
+        assert_eq!(got.len(), expected.len(), "{what}: length");
+        for (i, (g, e)) in got.iter().zip(expected).enumerate() {
+            assert!((g - e).abs() <= TOL, "{what}[{i}]: {g} vs Python {e}");
+        }
+    }
+
+    #[test]
+    fn scripted_episode_matches_python() {
+        let mut env = make("shelf-place-v3").unwrap();
+        assert_close(
+            env.reset_with_rand_vec(&RAND_VEC).unwrap(),
+            &PY_RESET_OBS,
+            "reset obs",
+        );
+        let policy = policy_for("shelf-place-v3").unwrap();
+        let mut first_success = None;
+        let mut checked = 0;
+        for t in 1..=FIRST_SUCCESS {
+            let action = policy.raw_action(env.obs());
+            let step = env.step_info(&action).unwrap();
+            if step.info.success > 0.0 && first_success.is_none() {
+                first_success = Some(t);
+            }
+            if let Some((_, reward, info)) = PY_STEPS.iter().find(|(at, _, _)| *at == t) {
+                let i = step.info;
+                let got = [
+                    i.success,
+                    i.near_object,
+                    i.grasp_success,
+                    i.grasp_reward,
+                    i.in_place_reward,
+                    i.obj_to_target,
+                    i.unscaled_reward,
+                ];
+                assert_close(&[step.reward], &[*reward], &format!("reward at step {t}"));
+                assert_close(&got, info, &format!("info at step {t}"));
+                checked += 1;
+            }
+        }
+        assert_eq!(checked, PY_STEPS.len());
+        assert_eq!(first_success, Some(FIRST_SUCCESS), "first success");
+    }
+}
