@@ -56,6 +56,8 @@ pub enum Policy {
 }
 
 pub fn run(cmd: EnvCommand) -> Result<()> {
+    // SAFETY: single-threaded here, before any MuJoCo use.
+    unsafe { cli::mujoco_log_to_stderr_only() };
     let stdout = std::io::stdout();
     let mut out = std::io::BufWriter::new(stdout.lock());
     match cmd {

@@ -16,6 +16,19 @@ use crate::policies::{ScriptedPolicy, policy_for};
 use crate::sawyer_xyz_env::{ACTION_DIM, FRAME_SKIP, Info, OBS_DIM};
 use crate::tasks::{make, task_names};
 
+/// Keeps MuJoCo's warnings on stderr only: by default it also appends them to
+/// `MUJOCO_LOG.TXT` in the working directory.
+///
+/// # Safety
+/// No other thread may use MuJoCo during the call (it writes MuJoCo's global log
+/// configuration); call it first thing in `main` or a subcommand.
+pub unsafe fn mujoco_log_to_stderr_only() {
+    let mut config = mujoco_rs::prelude::log_config();
+    config.set_logto_file(false);
+    // SAFETY: the caller guarantees that no other thread uses MuJoCo now.
+    unsafe { mujoco_rs::prelude::set_log_config(config) };
+}
+
 /// `iob env list`: the task names, one per line.
 pub fn list(out: &mut dyn Write) -> Result<()> {
     for name in task_names() {

@@ -39,8 +39,9 @@ const HAND_SPACE_HIGH: Vec3 = [0.525, 1.025, 0.7];
 /// unnormalised, as MuJoCo normalises it itself).
 const MOCAP_QUAT: [f64; 4] = [1.0, 0.0, 1.0, 0.0];
 /// `reset_mocap_welds`' weld parameters. Python writes these 11 values over the whole
-/// `eq_data` row, which fails on MuJoCo >= 3.x where the row has 12; writing the first 11 and
-/// leaving the 12th (the torque scale) at its compiled default is the agreed reading.
+/// `eq_data` row, which fails on MuJoCo 3.17, whose rows have 12; writing the first 11 and
+/// leaving the 12th at its compiled default is the agreed reading (and the patch the Python
+/// reference gets in the parity harness).
 const MOCAP_WELD_EQ_DATA: [f64; 11] = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, 5.0];
 /// `_reset_hand(steps=50)`.
 const RESET_HAND_STEPS: usize = 50;
@@ -708,6 +709,11 @@ impl SawyerXyzEnv {
 
     pub fn base(&self) -> &SawyerBase {
         &self.base
+    }
+
+    /// The base, to move the simulation by hand (e.g. [`SawyerBase::set_state`]).
+    pub fn base_mut(&mut self) -> &mut SawyerBase {
+        &mut self.base
     }
 
     pub(crate) fn physics_mut(&mut self) -> &mut Physics {
