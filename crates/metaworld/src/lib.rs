@@ -1,7 +1,9 @@
 //! Meta-World v3 on MuJoCo, in Rust: a port of the Python `metaworld==3.1.1` Sawyer
-//! environments on `mujoco-rs`, step for step (same MuJoCo calls in the same order, the same
-//! float64 arithmetic), so that observations and rewards agree with Python to rounding. The
-//! parity harness `tests/parity/parity.py` checks that against the Python package.
+//! environments on `mujoco-rs`, step for step (the same state-changing MuJoCo calls in the
+//! same order, the same float64 arithmetic), so that observations and rewards agree with
+//! Python (stepped with float64 actions) to rounding, ~1e-16. Calls whose outputs nothing
+//! reads are deferred or left out; [`SawyerXyzEnv::step_info`] says which and why. The parity
+//! harness `tests/parity/parity.py` checks all this against the Python package.
 //!
 //! * [`SawyerXyzEnv`] is Python's `SawyerXYZEnv` (mocap XYZ control, gripper, frame skip 5,
 //!   39-d observation with the goal observable, truncation at 500 steps) and implements
