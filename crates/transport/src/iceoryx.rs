@@ -677,6 +677,10 @@ impl WeightsPublisher for IceoryxWeightsPublisher {
             .map_err(|e| TransportError::iceoryx(&self.name, format!("send: {e:?}")))?;
         Ok(())
     }
+
+    fn serve_new_subscribers(&mut self) -> Result<(), TransportError> {
+        self.update_connections()
+    }
 }
 
 /// Actor side: follows the learner's newest weights.

@@ -17,6 +17,7 @@ pub mod bench;
 pub mod error;
 pub mod grpc;
 pub mod iceoryx;
+pub mod select;
 pub mod weights;
 
 pub use batch::{
@@ -61,4 +62,12 @@ pub trait TransitionReceiver: Send {
 pub trait WeightsPublisher: Send {
     /// Makes `blob` the latest version; actors that connect later still get it.
     fn publish(&mut self, blob: &WeightsBlob) -> Result<(), TransportError>;
+
+    /// Hands the newest version to actors that subscribed since the last publish,
+    /// where the transport needs the publisher's help for that (iceoryx2 delivers
+    /// history from the publisher's side). Cheap; call it from the learner loop now
+    /// and then.
+    fn serve_new_subscribers(&mut self) -> Result<(), TransportError> {
+        Ok(())
+    }
 }

@@ -202,7 +202,7 @@ fn weights_receivers_see_only_the_newest_version() {
     // A late actor gets the newest version from the history, once the publisher
     // has noticed it.
     let mut late = IceoryxWeightsReceiver::new(&cfg).unwrap();
-    publisher.update_connections().unwrap();
+    publisher.serve_new_subscribers().unwrap();
     assert_eq!(late.latest().unwrap(), Some(blob(3, 100)));
 
     // A larger blob than the first still fits (the publisher's memory grows).
