@@ -121,6 +121,8 @@ impl Default for TransitionHeader {
 #[repr(C)]
 #[type_name("iob::WeightsHeader")]
 pub struct WeightsHeader {
+    /// Random per publisher: a restarted learner may count versions from 1 again.
+    pub session: u64,
     pub version: u64,
     pub layout_len: u64,
     pub data_len: u64,
@@ -614,6 +616,7 @@ pub struct IceoryxWeightsPublisher {
     service: PubSubFactory<Ipc, [u8], WeightsHeader>,
     _node: Node<Ipc>,
     name: String,
+    session: u64,
 }
 
 impl IceoryxWeightsPublisher {
@@ -626,6 +629,7 @@ impl IceoryxWeightsPublisher {
             service,
             _node: node,
             name,
+            session: publisher_session(),
         })
     }
 
@@ -663,6 +667,7 @@ impl WeightsPublisher for IceoryxWeightsPublisher {
             TransportError::iceoryx(&self.name, format!("loaning {len} bytes: {e:?}"))
         })?;
         *sample.user_header_mut() = WeightsHeader {
+            session: self.session,
             version: blob.version,
             layout_len: layout.len() as u64,
             data_len: blob.data.len() as u64,
@@ -683,12 +688,21 @@ impl WeightsPublisher for IceoryxWeightsPublisher {
     }
 }
 
+/// Distinct for each publisher (never 0, which means "none seen yet").
+fn publisher_session() -> u64 {
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64);
+    (nanos ^ (u64::from(std::process::id()) << 40)) | 1
+}
+
 /// Actor side: follows the learner's newest weights.
 pub struct IceoryxWeightsReceiver {
     subscriber: Subscriber<Ipc, [u8], WeightsHeader>,
     _service: PubSubFactory<Ipc, [u8], WeightsHeader>,
     _node: Node<Ipc>,
     name: String,
+    last_session: u64,
     last_version: u64,
 }
 
@@ -715,6 +729,7 @@ impl IceoryxWeightsReceiver {
             _service: service,
             _node: node,
             name,
+            last_session: 0,
             last_version: 0,
         })
     }
@@ -730,7 +745,7 @@ impl WeightsReceiver for IceoryxWeightsReceiver {
             .map_err(|e| TransportError::iceoryx(&self.name, format!("receive: {e:?}")))?
         {
             let h = *sample.user_header();
-            if h.version <= self.last_version {
+            if h.session == self.last_session && h.version <= self.last_version {
                 continue;
             }
             let payload = sample.payload();
@@ -756,6 +771,7 @@ impl WeightsReceiver for IceoryxWeightsReceiver {
                     self.name, h.version
                 ))
             })?;
+            self.last_session = h.session;
             self.last_version = h.version;
             newest = Some(WeightsBlob {
                 version: h.version,

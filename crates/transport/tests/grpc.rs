@@ -31,6 +31,18 @@ struct TestControl {
     actors: Mutex<HashMap<String, u32>>,
     registrations: AtomicU64,
     open_streams: Mutex<Vec<(String, StreamKind, bool)>>,
+    session: String,
+}
+
+impl TestControl {
+    /// Each instance is a new learner session, as after a restart.
+    fn new() -> Self {
+        static NEXT: AtomicU64 = AtomicU64::new(0);
+        Self {
+            session: format!("session-{}", NEXT.fetch_add(1, Ordering::SeqCst)),
+            ..Default::default()
+        }
+    }
 }
 
 impl ActorRegistry for TestControl {
@@ -48,7 +60,7 @@ impl LearnerControl for TestControl {
         Ok(v1::RegisterReply {
             accepted: true,
             actor_index: index,
-            session_id: "test-session".into(),
+            session_id: self.session.clone(),
             message: format!("hello {}", request.hostname),
             ..Default::default()
         })
@@ -76,7 +88,7 @@ fn loopback() -> SocketAddr {
 }
 
 fn start(token: Option<&str>, listen: SocketAddr) -> (LearnerEndpoints, Arc<TestControl>) {
-    let control = Arc::new(TestControl::default());
+    let control = Arc::new(TestControl::new());
     let mut config = GrpcServerConfig::new(listen, SHAPE);
     config.token = token.map(str::to_owned);
     let endpoints = GrpcLearnerServer::serve_blocking(config, control.clone()).unwrap();
@@ -147,7 +159,7 @@ fn register_stream_weights_status_and_graceful_shutdown() {
         GrpcActorClient::connect(client_config(addr, Some("s3cret")), actor("a0")).unwrap();
     let reg = client.registration();
     assert!(reg.accepted);
-    assert_eq!(reg.session_id, "test-session");
+    assert!(reg.session_id.starts_with("session-"));
     assert_eq!(
         reg.weights_version, 1,
         "the server fills in the published version"
@@ -349,12 +361,13 @@ fn client_reconnects_with_backoff_after_the_learner_restarts() {
         weights: mut publisher,
         ..
     } = second;
-    publisher.publish(&weights(7)).unwrap();
+    // It counts versions from 1 again; the actor must not ignore them as stale.
+    publisher.publish(&weights(1)).unwrap();
     sender.send(&synthetic_batch("a0", SHAPE, 10, 3)).unwrap();
     sender.flush().unwrap();
     assert_eq!(recv(&mut transitions), synthetic_batch("a0", SHAPE, 10, 2));
     assert_eq!(recv(&mut transitions), synthetic_batch("a0", SHAPE, 10, 3));
-    assert_eq!(wait_for_weights(&mut follower), weights(7));
+    assert_eq!(wait_for_weights(&mut follower), weights(1));
     assert!(second_control.registrations.load(Ordering::SeqCst) >= 1);
     assert!(second_control.is_registered("a0"));
     server.shutdown_blocking().unwrap();
@@ -366,7 +379,7 @@ fn tls_with_a_self_signed_learner_certificate() {
     let cert_pem = cert.cert.pem().into_bytes();
     let key_pem = cert.signing_key.serialize_pem().into_bytes();
 
-    let control = Arc::new(TestControl::default());
+    let control = Arc::new(TestControl::new());
     let mut config = GrpcServerConfig::new(loopback(), SHAPE);
     config.tls = Some(ServerTls {
         cert_pem: cert_pem.clone(),

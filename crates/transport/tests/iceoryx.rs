@@ -211,3 +211,17 @@ fn weights_receivers_see_only_the_newest_version() {
     assert_eq!(late.latest().unwrap(), Some(blob(4, 5000)));
     assert_eq!(late.latest().unwrap(), None);
 }
+
+#[test]
+fn restarted_learner_counting_from_one_again_is_followed() {
+    let cfg = config("restart");
+    let mut actor = IceoryxWeightsReceiver::new(&cfg).unwrap();
+    let mut first = IceoryxWeightsPublisher::new(&cfg).unwrap();
+    first.publish(&blob(5, 10)).unwrap();
+    assert_eq!(actor.latest().unwrap(), Some(blob(5, 10)));
+    drop(first);
+    // A fresh learner with the same run id starts again at version 1.
+    let mut second = IceoryxWeightsPublisher::new(&cfg).unwrap();
+    second.publish(&blob(1, 10)).unwrap();
+    assert_eq!(actor.latest().unwrap(), Some(blob(1, 10)));
+}

@@ -200,6 +200,10 @@ async fn connect_and_register(
 }
 
 impl Shared {
+    async fn session(&self) -> String {
+        self.connection.lock().await.reply.session_id.clone()
+    }
+
     async fn current(&self) -> (Client, u64) {
         let c = self.connection.lock().await;
         (c.client.clone(), c.generation)
@@ -343,7 +347,6 @@ impl GrpcActorClient {
             .spawn(follow_weights(self.shared.clone(), newest.clone()));
         GrpcWeightsReceiver {
             newest,
-            last_version: 0,
             task,
             _runtime: self.runtime.clone(),
         }
@@ -488,11 +491,16 @@ async fn pump_transitions(
     let mut queue_closed = false;
     let (mut client, mut generation) = shared.current().await;
     let settle = |unacked: &mut VecDeque<v1::TransitionBatch>, ack: v1::BatchAck| {
-        // Acks come in order; anything before `ack.seq` was acked on an earlier stream.
-        while unacked.front().is_some_and(|b| b.seq < ack.seq) {
-            unacked.pop_front();
+        // The server acks in order and unacked batches are resent in order, so an ack
+        // always matches the oldest unacked batch.
+        if unacked.front().is_none_or(|b| b.seq != ack.seq) {
+            tracing::warn!(
+                seq = ack.seq,
+                "ack for a batch that is not the oldest unacked; ignored"
+            );
+            return;
         }
-        if unacked.front().is_some_and(|b| b.seq == ack.seq) {
+        {
             unacked.pop_front();
             state.permits.add_permits(1);
             state.settled.send_modify(|n| *n += 1);
@@ -585,21 +593,15 @@ async fn pump_transitions(
 /// Actor side: the newest weights, followed by a background task.
 pub struct GrpcWeightsReceiver {
     newest: Arc<Mutex<Option<WeightsBlob>>>,
-    last_version: u64,
     task: tokio::task::JoinHandle<()>,
     _runtime: Arc<tokio::runtime::Runtime>,
 }
 
 impl WeightsReceiver for GrpcWeightsReceiver {
     fn latest(&mut self) -> Result<Option<WeightsBlob>, TransportError> {
-        let mut slot = self.newest.lock().unwrap_or_else(|p| p.into_inner());
-        match slot.take() {
-            Some(blob) if blob.version > self.last_version => {
-                self.last_version = blob.version;
-                Ok(Some(blob))
-            }
-            _ => Ok(None),
-        }
+        // The background task stores only versions newer than the last it stored (per
+        // learner session), and taking empties the slot, so nothing repeats.
+        Ok(self.newest.lock().unwrap_or_else(|p| p.into_inner()).take())
     }
 }
 
@@ -613,6 +615,7 @@ async fn follow_weights(shared: Arc<Shared>, newest: Arc<Mutex<Option<WeightsBlo
     let mut have = 0u64;
     let mut backoff = BackoffState::new(shared.config.backoff);
     let (mut client, mut generation) = shared.current().await;
+    let mut session = shared.session().await;
     loop {
         let request = v1::WeightsRequest {
             actor_id: shared.register.actor_id.clone(),
@@ -651,5 +654,12 @@ async fn follow_weights(shared: Arc<Shared>, newest: Arc<Mutex<Option<WeightsBlo
         (client, generation) = shared
             .reconnect_with_backoff(generation, &mut backoff)
             .await;
+        // A restarted learner may count versions from 1 again: start over unless it is
+        // provably the same learner session.
+        let now = shared.session().await;
+        if now.is_empty() || now != session {
+            have = 0;
+        }
+        session = now;
     }
 }
