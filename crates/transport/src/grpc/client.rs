@@ -19,7 +19,10 @@ use tokio_stream::wrappers::ReceiverStream;
 use tonic::service::interceptor::InterceptedService;
 use tonic::transport::{Certificate, Channel, ClientTlsConfig, Endpoint, Identity};
 
-use super::{AddToken, Backoff, BackoffState, ClientTls, DEFAULT_MAX_MESSAGE_BYTES};
+use super::{
+    AddToken, Backoff, BackoffState, CONNECTION_WINDOW, ClientTls, DEFAULT_MAX_MESSAGE_BYTES,
+    STREAM_WINDOW,
+};
 use crate::batch::RejectKind;
 use crate::{
     Shape, TransitionBatch, TransitionSender, TransportError, WeightsBlob, WeightsReceiver,
@@ -115,6 +118,8 @@ async fn open_channel(config: &GrpcClientConfig) -> Result<Channel, TransportErr
         .map_err(|e| connect_err(format!("invalid endpoint: {e}")))?
         .connect_timeout(config.connect_timeout)
         .tcp_nodelay(true)
+        .initial_stream_window_size(STREAM_WINDOW)
+        .initial_connection_window_size(CONNECTION_WINDOW)
         .http2_keep_alive_interval(Duration::from_secs(10))
         .keep_alive_timeout(Duration::from_secs(20));
     if let Some(tls) = &config.tls {

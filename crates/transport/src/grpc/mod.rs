@@ -36,6 +36,10 @@ pub use server::{
 /// Generous by default: weights of a large policy exceed tonic's 4 MiB default.
 pub const DEFAULT_MAX_MESSAGE_BYTES: usize = 256 * 1024 * 1024;
 
+/// HTTP/2 flow-control windows, sized for a few in-flight batches per stream.
+pub(crate) const STREAM_WINDOW: u32 = 4 * 1024 * 1024;
+pub(crate) const CONNECTION_WINDOW: u32 = 16 * 1024 * 1024;
+
 /// Exponential backoff between reconnect attempts.
 #[derive(Debug, Clone, Copy)]
 pub struct Backoff {

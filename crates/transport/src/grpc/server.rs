@@ -22,7 +22,7 @@ use tonic::service::interceptor::InterceptedService;
 use tonic::transport::{Certificate, Identity, Server, ServerTlsConfig};
 use tonic::{Request, Response, Status, Streaming};
 
-use super::{DEFAULT_MAX_MESSAGE_BYTES, ServerTls, TokenCheck};
+use super::{CONNECTION_WINDOW, DEFAULT_MAX_MESSAGE_BYTES, STREAM_WINDOW, ServerTls, TokenCheck};
 use crate::batch::{ActorRegistry, RejectCounters, RejectReason, admit};
 use crate::{
     Shape, TransitionBatch, TransitionReceiver, TransportError, WeightsBlob, WeightsPublisher,
@@ -390,6 +390,10 @@ impl GrpcLearnerServer {
         let mut builder = Server::builder()
             .timeout(config.request_timeout)
             .tcp_nodelay(true)
+            // A 1000-transition batch is ~0.5 MB; HTTP/2's default 64 KiB windows would
+            // stall every batch on window updates.
+            .initial_stream_window_size(STREAM_WINDOW)
+            .initial_connection_window_size(CONNECTION_WINDOW)
             // Detect dead actors (host gone without FIN) so their streams are released.
             .http2_keepalive_interval(Some(Duration::from_secs(10)))
             .http2_keepalive_timeout(Some(Duration::from_secs(20)));
