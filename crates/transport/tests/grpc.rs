@@ -412,3 +412,50 @@ fn tls_with_a_self_signed_learner_certificate() {
     assert!(GrpcActorClient::connect(plain, actor("a1")).is_err());
     server.shutdown_blocking().unwrap();
 }
+
+#[test]
+fn mutual_tls_requires_a_client_certificate_from_the_ca() {
+    use rcgen::{
+        BasicConstraints, CertificateParams, CertifiedIssuer, ExtendedKeyUsagePurpose, IsCa,
+        KeyPair,
+    };
+    let mut ca_params = CertificateParams::new(Vec::<String>::new()).unwrap();
+    ca_params.is_ca = IsCa::Ca(BasicConstraints::Unconstrained);
+    let ca = CertifiedIssuer::self_signed(ca_params, KeyPair::generate().unwrap()).unwrap();
+    let leaf = |name: &str, usage: ExtendedKeyUsagePurpose| {
+        let mut params = CertificateParams::new(vec![name.to_owned()]).unwrap();
+        params.extended_key_usages = vec![usage];
+        let key = KeyPair::generate().unwrap();
+        let cert = params.signed_by(&key, &ca).unwrap();
+        (cert.pem().into_bytes(), key.serialize_pem().into_bytes())
+    };
+    let (server_cert, server_key) = leaf("localhost", ExtendedKeyUsagePurpose::ServerAuth);
+    let (client_cert, client_key) = leaf("actor", ExtendedKeyUsagePurpose::ClientAuth);
+    let ca_pem = ca.pem().into_bytes();
+
+    let mut config = GrpcServerConfig::new(loopback(), SHAPE);
+    config.tls = Some(ServerTls {
+        cert_pem: server_cert,
+        key_pem: server_key,
+        client_ca_pem: Some(ca_pem.clone()),
+    });
+    let endpoints =
+        GrpcLearnerServer::serve_blocking(config, Arc::new(TestControl::new())).unwrap();
+    let addr = endpoints.server.local_addr();
+    let tls_client = |identity: Option<(Vec<u8>, Vec<u8>)>| {
+        let mut c = client_config(addr, None);
+        c.endpoint = format!("https://{addr}");
+        c.initial_wait = Duration::from_millis(300);
+        c.tls = Some(ClientTls {
+            ca_pem: ca_pem.clone(),
+            domain: Some("localhost".into()),
+            identity,
+        });
+        c
+    };
+    let client =
+        GrpcActorClient::connect(tls_client(Some((client_cert, client_key))), actor("a0")).unwrap();
+    assert!(client.registration().accepted);
+    assert!(GrpcActorClient::connect(tls_client(None), actor("a1")).is_err());
+    endpoints.server.shutdown_blocking().unwrap();
+}
