@@ -4,8 +4,12 @@
 use anyhow::Result;
 use clap::{Parser, Subcommand};
 
+mod actor_cmd;
 mod env_cmd;
+mod launch_cmd;
+mod learner_cmd;
 mod logging;
+mod status_cmd;
 mod train_cmd;
 
 #[derive(Parser)]
@@ -28,6 +32,14 @@ enum Command {
     Env(env_cmd::EnvCommand),
     /// Train in one process (environments and agent together)
     Train(train_cmd::TrainArgs),
+    /// Distributed run: the learner (replay, updates, weights broadcast, status)
+    Learner(learner_cmd::LearnerArgs),
+    /// Distributed run: an actor (environments and Behavior-π) feeding a learner
+    Actor(actor_cmd::ActorArgs),
+    /// Distributed run: a learner and N actors on this machine, supervised
+    Launch(launch_cmd::LaunchArgs),
+    /// Status of a running learner
+    Status(status_cmd::StatusArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -55,5 +67,9 @@ fn run(command: Command) -> Result<()> {
     match command {
         Command::Env(cmd) => env_cmd::run(cmd),
         Command::Train(args) => train_cmd::run(args),
+        Command::Learner(args) => learner_cmd::run(args),
+        Command::Actor(args) => actor_cmd::run(args),
+        Command::Launch(args) => launch_cmd::run(args),
+        Command::Status(args) => status_cmd::run(args),
     }
 }

@@ -2,11 +2,29 @@
 //! actors and launcher of a distributed run. Each role is built from the same pieces
 //! (`iob-agent` for the mathematics, `iob-transport` for the channels), so one process or
 //! many learn the same way.
+//!
+//! * [`trainer`]: environments and agent in one process (the reference).
+//! * [`learner`]: replay, updates, the [`rate_limiter`], the weights broadcaster,
+//!   evaluation, checkpoints and the status service.
+//! * [`actor`]: environments, Behavior-π and the adder that ships batches.
+//! * [`launch`]: one learner and N actors on this machine, supervised.
+//! * [`status`]: the learner's status as a table, JSON or a progress line.
+//! * [`metrics`]: what the trainer and the learner share (CSV rows, evaluation, seeds).
 
+pub mod actor;
 pub mod envs;
+pub mod launch;
+pub mod learner;
+pub mod metrics;
+pub mod rate_limiter;
 pub mod run_dir;
+pub mod status;
 pub mod trainer;
 
+pub use actor::{ActorOptions, ActorReport, run_actor};
 pub use envs::{POINT_TASK, make_env, make_sources, scripted_policy};
+pub use launch::{LaunchOptions, LaunchReport, launch};
+pub use learner::{LearnerOptions, LearnerSummary, resume_learner, run_learner};
+pub use rate_limiter::RateLimiter;
 pub use run_dir::{CsvLog, RunDir};
 pub use trainer::{TrainOptions, TrainSummary, resume, train};

@@ -12,12 +12,15 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
-use iob_agent::{Agent, EvalResult, Mode, Transition, UpdateMetrics, evaluate};
+use iob_agent::{Agent, EvalResult, Mode, Transition};
 use iob_config::RunConfig;
 use iob_env::{Environment, VecEnv};
 use serde::{Deserialize, Serialize};
 
 use crate::envs::{make_env, make_sources};
+use crate::metrics::{
+    EvalRecord, MetricsWindow, boundary_seed, candidate_columns, next_multiple, progress_bar,
+};
 use crate::run_dir::{CsvLog, RunDir, write_atomic};
 
 /// Name of the newest full checkpoint inside `<run>/checkpoints/`.
@@ -41,9 +44,8 @@ struct TrainerState {
     episodes: u64,
     /// Fractional updates owed when `updates_per_step` is not an integer.
     update_credit: f64,
-    first_success_step: Option<u64>,
-    best_success: Option<f64>,
-    last_eval: Option<(u64, f64)>,
+    #[serde(flatten)]
+    eval: EvalRecord,
 }
 
 /// The summary written to `summary.json` and returned to the caller.
@@ -86,12 +88,6 @@ pub fn resume(run_dir: &Path, options: &TrainOptions) -> Result<TrainSummary> {
         );
     }
     Trainer::new(config, run, Some(checkpoint))?.run(options)
-}
-
-/// Seed of the environments after the boundary at `env_steps`: distinct per boundary.
-fn boundary_seed(seed: u64, env_steps: u64) -> u64 {
-    seed.wrapping_mul(0x9E37_79B9_7F4A_7C15)
-        .wrapping_add(env_steps.wrapping_mul(0xD1B5_4A32_D192_ED03))
 }
 
 struct Trainer {
@@ -148,14 +144,7 @@ impl Trainer {
         }
         let envs = VecEnv::new(envs, boundary_seed(config.run.seed, state.env_steps))?;
         let eval_env = make_env(&config.env.task)?;
-        let candidate_names = match agent.source_names() {
-            names if names.is_empty() => Vec::new(),
-            names => names
-                .into_iter()
-                .chain(["target".to_owned()])
-                .map(|n| format!("guidance_{n}"))
-                .collect(),
-        };
+        let candidate_names = candidate_columns(&agent);
         Ok(Self {
             episode_steps: vec![0; n],
             episode_return: vec![0.0; n],
@@ -203,19 +192,8 @@ impl Trainer {
             if cfg.run.eval_every > 0
                 && t / cfg.run.eval_every > (t - self.envs.len() as u64) / cfg.run.eval_every
             {
-                let r = self.evaluate(t)?;
-                eval_log.write(&[
-                    ("env_step", t as f64),
-                    ("success_rate", r.success_rate),
-                    ("mean_return", r.mean_return),
-                ])?;
+                let r = self.evaluate(t, &mut eval_log)?;
                 progress.set_message(format!("success {:.2}", r.success_rate));
-                tracing::info!(
-                    env_step = t,
-                    success_rate = r.success_rate,
-                    mean_return = r.mean_return,
-                    "evaluation"
-                );
             }
             if t / cfg.run.log_every > (t - self.envs.len() as u64) / cfg.run.log_every {
                 let elapsed = started.elapsed().as_secs_f64().max(1e-9);
@@ -224,6 +202,7 @@ impl Trainer {
                     self.agent.updates(),
                     (t - start_steps) as f64 / elapsed,
                     &self.candidate_names,
+                    true,
                 ))?;
                 window = MetricsWindow::default();
             }
@@ -242,6 +221,7 @@ impl Trainer {
 
         let evaluated_now = self
             .state
+            .eval
             .last_eval
             .is_some_and(|(t, _)| t == self.state.env_steps);
         let final_eval = if interrupted || cfg.run.eval_episodes == 0 {
@@ -249,13 +229,7 @@ impl Trainer {
         } else if evaluated_now {
             self.last_eval_result
         } else {
-            let r = self.evaluate(self.state.env_steps)?;
-            eval_log.write(&[
-                ("env_step", self.state.env_steps as f64),
-                ("success_rate", r.success_rate),
-                ("mean_return", r.mean_return),
-            ])?;
-            Some(r)
+            Some(self.evaluate(self.state.env_steps, &mut eval_log)?)
         };
         if self.checkpointed_at != Some(self.state.env_steps) {
             self.checkpoint()?;
@@ -273,8 +247,8 @@ impl Trainer {
             episodes: self.state.episodes,
             wall_seconds: wall,
             env_steps_per_sec: (self.state.env_steps - start_steps) as f64 / wall.max(1e-9),
-            first_success_step: self.state.first_success_step,
-            best_success_rate: self.state.best_success,
+            first_success_step: self.state.eval.first_success_step,
+            best_success_rate: self.state.eval.best_success,
             final_success_rate: final_eval.map(|r| r.success_rate),
             final_mean_return: final_eval.map(|r| r.mean_return),
             interrupted,
@@ -338,23 +312,16 @@ impl Trainer {
         Ok(())
     }
 
-    fn evaluate(&mut self, t: u64) -> Result<EvalResult> {
-        self.eval_env
-            .seed(boundary_seed(self.config.run.seed ^ 0xE7A1, t));
-        let r = evaluate(
+    fn evaluate(&mut self, t: u64, log: &mut CsvLog) -> Result<EvalResult> {
+        let (seed, episodes) = (self.config.run.seed, self.config.run.eval_episodes);
+        let r = self.state.eval.evaluate(
             &mut self.agent,
             &mut self.eval_env,
-            self.config.run.eval_episodes,
+            seed,
+            t,
+            episodes,
+            log,
         )?;
-        if r.success_rate > 0.0 && self.state.first_success_step.is_none() {
-            self.state.first_success_step = Some(t);
-        }
-        self.state.best_success = Some(
-            self.state
-                .best_success
-                .map_or(r.success_rate, |b| b.max(r.success_rate)),
-        );
-        self.state.last_eval = Some((t, r.success_rate));
         self.last_eval_result = Some(r);
         Ok(r)
     }
@@ -372,99 +339,5 @@ impl Trainer {
         self.checkpointed_at = Some(self.state.env_steps);
         tracing::info!(env_step = self.state.env_steps, path = %path.display(), "checkpoint");
         Ok(())
-    }
-}
-
-fn next_multiple(t: u64, every: u64) -> Option<u64> {
-    (every > 0).then(|| (t / every + 1) * every)
-}
-
-fn progress_bar(show: bool, total: u64, at: u64) -> indicatif::ProgressBar {
-    if !show {
-        return indicatif::ProgressBar::hidden();
-    }
-    let bar = indicatif::ProgressBar::new(total);
-    bar.set_style(
-        indicatif::ProgressStyle::with_template(
-            "{spinner} [{elapsed_precise}] {bar:30} {human_pos}/{human_len} steps  {per_sec}  ETA {eta}  {msg}",
-        )
-        .expect("a valid progress template"),
-    );
-    bar.set_position(at);
-    bar
-}
-
-/// Means of the update metrics since the last CSV row.
-#[derive(Default)]
-struct MetricsWindow {
-    updates: u64,
-    env_steps: u64,
-    guided: u64,
-    critic_loss: f64,
-    actor_loss: f64,
-    kl: f64,
-    alpha: f64,
-    entropy: f64,
-    q_mean: f64,
-    q_min: f64,
-    q_max: f64,
-    guidance: Vec<f64>,
-    guidance_updates: u64,
-}
-
-impl MetricsWindow {
-    fn add(&mut self, m: &UpdateMetrics) {
-        self.updates += 1;
-        self.critic_loss += m.critic_loss;
-        self.actor_loss += m.actor_loss;
-        self.kl += m.kl.unwrap_or(0.0);
-        self.alpha += m.alpha;
-        self.entropy += m.entropy;
-        self.q_mean += m.q_mean;
-        self.q_min += m.q_min;
-        self.q_max += m.q_max;
-        if !m.guidance_fractions.is_empty() {
-            self.guidance.resize(m.guidance_fractions.len(), 0.0);
-            for (g, f) in self.guidance.iter_mut().zip(&m.guidance_fractions) {
-                *g += f;
-            }
-            self.guidance_updates += 1;
-        }
-    }
-
-    fn row<'a>(
-        &self,
-        t: u64,
-        updates: u64,
-        steps_per_sec: f64,
-        names: &'a [String],
-    ) -> Vec<(&'a str, f64)> {
-        let n = self.updates.max(1) as f64;
-        let mut row = vec![
-            ("env_step", t as f64),
-            ("updates", updates as f64),
-            ("steps_per_sec", steps_per_sec),
-            ("critic_loss", self.critic_loss / n),
-            ("actor_loss", self.actor_loss / n),
-            ("kl", self.kl / n),
-            ("alpha", self.alpha / n),
-            ("entropy", self.entropy / n),
-            ("q_mean", self.q_mean / n),
-            ("q_min", self.q_min / n),
-            ("q_max", self.q_max / n),
-            (
-                "behavior_guided_fraction",
-                self.guided as f64 / self.env_steps.max(1) as f64,
-            ),
-        ];
-        let g = self.guidance_updates.max(1) as f64;
-        // Figure 5: the fraction of states whose guidance was each candidate.
-        for (i, name) in names.iter().enumerate() {
-            row.push((
-                name.as_str(),
-                self.guidance.get(i).copied().unwrap_or(0.0) / g,
-            ));
-        }
-        row
     }
 }

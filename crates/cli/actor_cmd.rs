@@ -1,0 +1,37 @@
+//! `iob actor`: one actor of a distributed run (environments and Behavior-π).
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::{Context, Result};
+use iob_config::RunConfig;
+use iob_runtime::{ActorOptions, run_actor};
+
+#[derive(clap::Args, Debug)]
+pub struct ActorArgs {
+    /// Run configuration (TOML): the same as the learner's.
+    #[arg(long, value_name = "FILE")]
+    pub config: PathBuf,
+    /// The learner's gRPC address (host:port).
+    #[arg(long, value_name = "ADDR", default_value = iob_runtime::status::DEFAULT_ADDR)]
+    pub learner: String,
+    /// Actor id, unique within the run (default: <hostname>-<pid>).
+    #[arg(long, value_name = "NAME")]
+    pub id: Option<String>,
+    /// Exit with an error after this many seconds without reaching the learner.
+    #[arg(long, value_name = "SECONDS", default_value_t = 120)]
+    pub give_up_after: u64,
+}
+
+pub fn run(args: ActorArgs) -> Result<()> {
+    let config = RunConfig::load(&args.config)?;
+    let options = ActorOptions {
+        learner: args.learner.clone(),
+        id: args.id.clone(),
+        give_up_after: Duration::from_secs(args.give_up_after),
+    };
+    let report = run_actor(&config, &options)
+        .with_context(|| format!("actor for the learner at {} failed", args.learner))?;
+    println!("{}", serde_json::to_string(&report)?);
+    Ok(())
+}

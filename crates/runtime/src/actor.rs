@@ -1,0 +1,531 @@
+//! The actor role (`iob actor`): V environments stepped by Behavior-π (Algorithm 1) with a
+//! local copy of the learner's weights and its own source policies, whose outputs at each
+//! state travel with the transition into the learner's replay.
+//!
+//! * Actions are uniformly random for the first `agent.random_steps` env steps of the
+//!   *run* (all actors together): the actor gates on the learner's env step count from
+//!   the status service, plus the steps it has taken since it last asked. Guidance
+//!   (`agent.guidance_start`) is gated the same way, so one actor or eight explore alike,
+//!   and a restarted actor does not act randomly again.
+//! * The [`Adder`] packs transitions into batches of `distributed.batch_transitions`, with
+//!   the episodes that finished in them; a batch is sent whole.
+//! * New weights are taken, without blocking, before each step.
+//! * If the learner goes away the actor keeps retrying with backoff (it re-registers with
+//!   a restarted learner) and gives up after `--give-up-after` without a learner. It exits
+//!   cleanly when the learner reports the run over (`env_steps` reached
+//!   `run.total_env_steps`) or on Ctrl-C / SIGTERM.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, bail};
+use iob_agent::{Act, BehaviorPolicy, Mode, Weights};
+use iob_config::{RunConfig, Transport};
+use iob_env::{Environment, VecEnv, VecStep};
+use iob_proto::v1;
+use iob_transport::grpc::{ActorInfo, ClientTls, GrpcActorClient, GrpcClientConfig};
+use iob_transport::select::actor_channels;
+use iob_transport::{
+    EpisodeStats, Shape, TransitionBatch, TransitionRef, TransitionSender, TransportError,
+    WeightsBlob, WeightsReceiver,
+};
+use serde::Serialize;
+
+use crate::envs::{make_env, make_sources};
+use crate::learner::{data_path, iceoryx_config};
+use crate::metrics::boundary_seed;
+
+/// How often the actor asks the learner for its status (run over? env step count?).
+const STATUS_EVERY: Duration = Duration::from_millis(500);
+/// How long one send waits for room before the actor looks at the status and retries.
+const SEND_WAIT: Duration = Duration::from_secs(1);
+/// How long a new actor waits for the learner's first weights before acting without.
+const FIRST_WEIGHTS_WAIT: Duration = Duration::from_secs(10);
+
+/// What `iob actor` was asked to do.
+#[derive(Debug, Clone)]
+pub struct ActorOptions {
+    /// The learner's gRPC address, `host:port` (or `http(s)://host:port`).
+    pub learner: String,
+    /// Unique within the run (default `<hostname>-<pid>`).
+    pub id: Option<String>,
+    /// Exit with an error after this long without reaching the learner.
+    pub give_up_after: Duration,
+}
+
+/// What an actor did, printed when it exits.
+#[derive(Debug, Clone, Serialize)]
+pub struct ActorReport {
+    pub actor_id: String,
+    pub env_steps: u64,
+    pub episodes: u64,
+    pub batches: u64,
+    /// Steps whose action came from the guidance policy (Behavior-π with ε).
+    pub guided_steps: u64,
+    pub weights_version: u64,
+    /// `run over` or `interrupted`.
+    pub exit: String,
+}
+
+/// The adder: packs transitions (f64 from the environment, f32 on the wire) and the
+/// episodes that ended among them into one batch.
+pub struct Adder {
+    batch: TransitionBatch,
+    capacity: usize,
+}
+
+impl Adder {
+    pub fn new(actor_id: &str, shape: Shape, capacity: usize) -> Self {
+        Self {
+            batch: TransitionBatch::with_capacity(actor_id, shape, 0, capacity),
+            capacity,
+        }
+    }
+
+    /// Adds the transition `obs --act--> step`.
+    pub fn add(&mut self, obs: &[f64], act: &Act, step: &VecStep) {
+        let f = |v: &[f64]| v.iter().map(|&x| x as f32).collect::<Vec<_>>();
+        let s = &step.step;
+        self.batch.push(&TransitionRef {
+            obs: &f(obs),
+            action: &f(&act.action),
+            reward: s.reward as f32,
+            next_obs: &f(&s.obs),
+            terminated: s.terminated,
+            truncated: s.truncated,
+            source_mean: &act.source_mean,
+            source_log_std: &act.source_log_std,
+        });
+    }
+
+    pub fn episode(&mut self, stats: EpisodeStats) {
+        self.batch.episodes.push(stats);
+    }
+
+    pub fn is_full(&self) -> bool {
+        self.batch.count >= self.capacity
+    }
+
+    /// The batch to send, stamped with the weights version that acted.
+    pub fn batch(&mut self, weights_version: u64) -> &TransitionBatch {
+        self.batch.weights_version = weights_version;
+        &self.batch
+    }
+
+    pub fn clear(&mut self) {
+        self.batch.clear();
+    }
+}
+
+/// The actor's view of the learner: its gRPC client (registration and status) and the
+/// transition and weights channels of the run's transport.
+struct LearnerLink {
+    client: GrpcActorClient,
+    sender: Box<dyn TransitionSender>,
+    weights: Box<dyn WeightsReceiver>,
+    session_id: String,
+    transport: Transport,
+}
+
+fn client_config(config: &RunConfig, options: &ActorOptions) -> Result<GrpcClientConfig> {
+    let d = &config.distributed;
+    let mut c = GrpcClientConfig::new(options.learner.clone());
+    c.token = (!d.token.is_empty()).then(|| d.token.clone());
+    c.tls = match &d.tls_ca {
+        Some(ca) => Some(
+            ClientTls::from_ca_file(ca)
+                .context("distributed.tls_ca: cannot read the CA certificate")?,
+        ),
+        None => None,
+    };
+    c.initial_wait = options.give_up_after;
+    c.connect_timeout = Duration::from_secs(2);
+    c.send_timeout = SEND_WAIT;
+    // Unacknowledged batches in flight: enough to keep the stream busy, few enough that
+    // the learner's backpressure reaches the actor quickly.
+    c.max_in_flight = crate::learner::QUEUED_BATCHES;
+    c.backoff.max = Duration::from_secs(2);
+    Ok(c)
+}
+
+/// The learner's port, which names the iceoryx2 services of the run.
+fn learner_port(addr: &str) -> Result<u16> {
+    let hostport = addr.rsplit("://").next().unwrap_or(addr);
+    hostport
+        .rsplit(':')
+        .next()
+        .and_then(|p| p.trim_end_matches('/').parse().ok())
+        .with_context(|| format!("--learner {addr:?} has no port (expected host:port)"))
+}
+
+impl LearnerLink {
+    fn connect(config: &RunConfig, options: &ActorOptions, info: &ActorInfo) -> Result<Self> {
+        let client_config = client_config(config, options)?;
+        let client = GrpcActorClient::connect(client_config, info.clone()).with_context(|| {
+            format!(
+                "cannot register with the learner at {} (--learner)",
+                options.learner
+            )
+        })?;
+        let reply = client.registration();
+        tracing::info!(learner = %options.learner, index = reply.actor_index, session = %reply.session_id, "registered");
+        let transport = config.distributed.transport;
+        let mut ice = iceoryx_config(config, info.shape, learner_port(&options.learner)?);
+        ice.send_timeout = SEND_WAIT;
+        let channels = actor_channels(data_path(config), &client, &ice).with_context(|| {
+            format!("cannot open the {transport:?} channels to the learner (distributed.transport; iceoryx2 needs the learner on this host)")
+        })?;
+        let (sender, weights) = (channels.transitions, channels.weights);
+        Ok(Self {
+            client,
+            sender,
+            weights,
+            session_id: reply.session_id,
+            transport,
+        })
+    }
+
+    fn index(&self) -> u32 {
+        self.client.registration().actor_index
+    }
+}
+
+/// Status of the run as the actor last heard it.
+struct RunView {
+    /// The learner's env steps at the last status, and the actor's own since then.
+    learner_steps: u64,
+    local_since: u64,
+    asked: Instant,
+    reachable_at: Instant,
+    over: bool,
+}
+
+impl RunView {
+    fn global_step(&self) -> u64 {
+        self.learner_steps + self.local_since
+    }
+}
+
+struct Actor {
+    config: RunConfig,
+    options: ActorOptions,
+    info: ActorInfo,
+    envs: VecEnv<Box<dyn Environment>>,
+    policy: BehaviorPolicy,
+    link: LearnerLink,
+    adder: Adder,
+    view: RunView,
+    episode: Vec<(f64, bool, u32)>,
+    report: ActorReport,
+}
+
+/// Runs one actor until the run is over or it is interrupted.
+pub fn run_actor(config: &RunConfig, options: &ActorOptions) -> Result<ActorReport> {
+    // Inference on small networks: one intra-op thread, so that actors and the learner
+    // sharing a machine do not oversubscribe its cores.
+    iob_agent::set_threads(1);
+    let device = iob_agent::parse_device(&config.run.device)?;
+    let v = config.env.envs_per_actor;
+    let envs: Vec<Box<dyn Environment>> = (0..v)
+        .map(|_| make_env(&config.env.task))
+        .collect::<Result<_>>()?;
+    let (obs_dim, act_dim) = (envs[0].obs_dim(), envs[0].action_dim());
+    let sources = make_sources(config, obs_dim, act_dim)?;
+    let shape = Shape {
+        obs_dim,
+        action_dim: act_dim,
+        num_sources: sources.len(),
+    };
+    let hostname = hostname();
+    let actor_id = options
+        .id
+        .clone()
+        .unwrap_or_else(|| format!("{hostname}-{}", std::process::id()));
+    let info = ActorInfo {
+        actor_id: actor_id.clone(),
+        shape,
+        hostname,
+    };
+    let link = LearnerLink::connect(config, options, &info)?;
+
+    // Seeds differ per actor and per start, so restarted and parallel actors draw
+    // different episodes and actions.
+    let nonce = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|t| t.as_nanos() as u64)
+        .unwrap_or(0);
+    let seed = boundary_seed(config.run.seed ^ nonce, u64::from(link.index()) + 1);
+    let policy = BehaviorPolicy::new(&config.agent, obs_dim, act_dim, sources, device, seed)
+        .context("cannot build Behavior-π")?;
+    let envs = VecEnv::new(envs, seed).context("cannot reset the environments")?;
+    let now = Instant::now();
+    let actor = Actor {
+        adder: Adder::new(&actor_id, shape, config.distributed.batch_transitions),
+        config: config.clone(),
+        options: options.clone(),
+        info,
+        envs,
+        policy,
+        link,
+        view: RunView {
+            learner_steps: 0,
+            local_since: 0,
+            asked: now,
+            reachable_at: now,
+            over: false,
+        },
+        episode: vec![(0.0, false, 0); v],
+        report: ActorReport {
+            actor_id,
+            env_steps: 0,
+            episodes: 0,
+            batches: 0,
+            guided_steps: 0,
+            weights_version: 0,
+            exit: String::new(),
+        },
+    };
+    actor.run()
+}
+
+fn hostname() -> String {
+    std::env::var("HOSTNAME")
+        .ok()
+        .or_else(|| {
+            std::fs::read_to_string("/etc/hostname")
+                .ok()
+                .map(|h| h.trim().to_owned())
+        })
+        .filter(|h| !h.is_empty())
+        .unwrap_or_else(|| "localhost".into())
+}
+
+/// What a send came to.
+enum Sent {
+    Delivered,
+    RunOver,
+    Stopped,
+}
+
+impl Actor {
+    fn run(mut self) -> Result<ActorReport> {
+        let stop = Arc::new(AtomicBool::new(false));
+        {
+            let stop = stop.clone();
+            let _ = ctrlc::set_handler(move || stop.store(true, Ordering::SeqCst));
+        }
+        self.poll_status(true)?;
+        self.wait_for_first_weights(&stop);
+        let started = Instant::now();
+        let mut last_log = Instant::now();
+        loop {
+            if stop.load(Ordering::SeqCst) {
+                return Ok(self.finish("interrupted"));
+            }
+            if self.view.over {
+                return Ok(self.finish("run over"));
+            }
+            self.take_weights()?;
+            let obs = self.envs.observations().to_vec();
+            let acts = self
+                .policy
+                .act(&obs, Mode::Explore, self.view.global_step())
+                .context("Behavior-π failed")?;
+            let actions: Vec<Vec<f64>> = acts.iter().map(|a| a.action.clone()).collect();
+            let steps = self
+                .envs
+                .step(&actions)
+                .context("environment step failed")?;
+            for (i, ((act, step), obs)) in acts.iter().zip(&steps).zip(&obs).enumerate() {
+                self.adder.add(obs, act, step);
+                self.report.env_steps += 1;
+                self.view.local_since += 1;
+                self.report.guided_steps += u64::from(act.guided.is_some());
+                let e = &mut self.episode[i];
+                e.0 += step.step.reward;
+                e.1 |= step.step.success;
+                e.2 += 1;
+                if step.step.terminated || step.step.truncated {
+                    self.adder.episode(EpisodeStats {
+                        episode_return: e.0 as f32,
+                        success: e.1,
+                        length: e.2,
+                    });
+                    self.report.episodes += 1;
+                    *e = (0.0, false, 0);
+                }
+                if self.adder.is_full() {
+                    match self.send(&stop)? {
+                        Sent::Delivered => {}
+                        Sent::RunOver => return Ok(self.finish("run over")),
+                        Sent::Stopped => return Ok(self.finish("interrupted")),
+                    }
+                }
+            }
+            if self.view.asked.elapsed() >= STATUS_EVERY {
+                self.poll_status(false)?;
+            }
+            if last_log.elapsed() >= Duration::from_secs(10) {
+                let rate = self.report.env_steps as f64 / started.elapsed().as_secs_f64().max(1e-9);
+                tracing::info!(
+                    env_steps = self.report.env_steps,
+                    steps_per_sec = format!("{rate:.0}"),
+                    guided_fraction = format!(
+                        "{:.3}",
+                        self.report.guided_steps as f64 / self.report.env_steps.max(1) as f64
+                    ),
+                    weights_version = self.report.weights_version,
+                    run_step = self.view.global_step(),
+                    "actor progress"
+                );
+                last_log = Instant::now();
+            }
+        }
+    }
+
+    fn finish(self, why: &str) -> ActorReport {
+        let mut report = self.report;
+        report.exit = why.to_owned();
+        tracing::info!(actor = %report.actor_id, env_steps = report.env_steps, batches = report.batches, exit = why, "actor done");
+        report
+    }
+
+    fn wait_for_first_weights(&mut self, stop: &AtomicBool) {
+        let start = Instant::now();
+        while self.policy.version().is_none()
+            && start.elapsed() < FIRST_WEIGHTS_WAIT
+            && !stop.load(Ordering::SeqCst)
+        {
+            if let Err(e) = self.take_weights() {
+                tracing::warn!(error = %e, "cannot take the first weights");
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        if self.policy.version().is_none() {
+            tracing::warn!("no weights from the learner yet; acting with the initial networks");
+        }
+    }
+
+    /// Loads the newest weights if any arrived (never blocks).
+    fn take_weights(&mut self) -> Result<()> {
+        let blob: Option<WeightsBlob> = match self.link.weights.latest() {
+            Ok(b) => b,
+            Err(e) => {
+                tracing::warn!(error = %e, "ignoring unreadable weights");
+                None
+            }
+        };
+        if let Some(blob) = blob {
+            let layout = serde_json::from_str(&blob.layout).with_context(|| {
+                format!("weights version {} have an unreadable layout", blob.version)
+            })?;
+            let weights = Weights {
+                version: blob.version,
+                layout,
+                data: blob.data,
+            };
+            self.policy.load_weights(&weights).with_context(|| {
+                format!("the learner's weights (version {}) do not fit this actor's networks: same config on both?", blob.version)
+            })?;
+            self.report.weights_version = blob.version;
+        }
+        Ok(())
+    }
+
+    /// Asks the learner how far the run is; re-registers with a restarted learner whose
+    /// transport does not do so by itself (iceoryx2). Fails after `give_up_after` without
+    /// an answer.
+    fn poll_status(&mut self, first: bool) -> Result<()> {
+        self.view.asked = Instant::now();
+        match self.link.client.status() {
+            Ok(status) => {
+                self.view.reachable_at = Instant::now();
+                self.apply_status(&status)?;
+            }
+            Err(e) => {
+                let gone = self.view.reachable_at.elapsed();
+                if gone >= self.options.give_up_after {
+                    bail!(
+                        "the learner at {} has not answered for {:.0?} (--give-up-after): {e}",
+                        self.options.learner,
+                        gone
+                    );
+                }
+                if first || gone > Duration::from_secs(2) {
+                    tracing::warn!(learner = %self.options.learner, error = %e, "learner unreachable; retrying");
+                }
+            }
+        }
+        Ok(())
+    }
+
+    fn apply_status(&mut self, status: &v1::StatusReply) -> Result<()> {
+        self.view.learner_steps = status.env_steps;
+        self.view.local_since = 0;
+        self.view.over = status.env_steps >= self.config.run.total_env_steps;
+        if status.session_id != self.link.session_id && !status.session_id.is_empty() {
+            tracing::info!(session = %status.session_id, "the learner restarted");
+            if self.link.transport == Transport::Iceoryx2 {
+                // Shared memory has no registration of its own: register again, or the new
+                // learner turns the batches away as from an unknown actor.
+                self.link = LearnerLink::connect(&self.config, &self.options, &self.info)?;
+            } else {
+                self.link.session_id.clone_from(&status.session_id);
+            }
+        }
+        Ok(())
+    }
+
+    /// Sends the adder's batch, waiting (through the transport's backpressure) while the
+    /// learner is behind, and retrying while it is away.
+    fn send(&mut self, stop: &AtomicBool) -> Result<Sent> {
+        loop {
+            if stop.load(Ordering::SeqCst) {
+                return Ok(Sent::Stopped);
+            }
+            let version = self.policy.version().unwrap_or(0);
+            let batch = self.adder.batch(version);
+            match self.link.sender.send(batch) {
+                Ok(()) => {
+                    self.adder.clear();
+                    self.report.batches += 1;
+                    return Ok(Sent::Delivered);
+                }
+                Err(TransportError::Rejected { seq, kind, message }) => {
+                    // An earlier batch was refused; this one went out.
+                    tracing::warn!(seq, %kind, %message, "the learner rejected a batch");
+                    self.adder.clear();
+                    self.report.batches += 1;
+                    return Ok(Sent::Delivered);
+                }
+                Err(TransportError::Invalid(reason)) => {
+                    bail!("this actor built an invalid batch ({reason}): a bug, please report it")
+                }
+                Err(TransportError::Closed(what)) => bail!("the transition channel closed: {what}"),
+                // Learner behind (backpressure), busy (evaluating, checkpointing) or away.
+                Err(e) => {
+                    tracing::debug!(error = %e, "send did not complete; checking the learner")
+                }
+            }
+            self.poll_status(false)?;
+            if self.view.over {
+                return Ok(Sent::RunOver);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn learner_port_from_addresses() {
+        assert_eq!(learner_port("127.0.0.1:50051").unwrap(), 50051);
+        assert_eq!(learner_port("http://learner.local:7000").unwrap(), 7000);
+        assert_eq!(learner_port("[::1]:9").unwrap(), 9);
+        assert!(learner_port("learner").is_err());
+    }
+}

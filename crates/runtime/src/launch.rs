@@ -1,0 +1,339 @@
+//! `iob launch`: one learner and N actor processes on this machine, supervised.
+//!
+//! The supervisor spawns this same binary as `learner` and `actor` (so one build is the
+//! whole system), sends each process's output to `<run>/logs/<role>.log`, restarts an actor
+//! that dies (up to a limit per actor), prints a status line now and then, and on Ctrl-C /
+//! SIGTERM stops the learner with SIGTERM (it writes a final checkpoint) and then the
+//! actors. `<run>/processes.json` names the processes' ids, for operators and tests.
+
+use std::collections::BTreeMap;
+use std::fs::{File, OpenOptions};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, bail};
+use iob_config::{RunConfig, Transport};
+use serde::Serialize;
+
+use crate::learner::{ADDR_FILE, LearnerSummary};
+use crate::run_dir::{RunDir, write_atomic};
+use crate::status;
+
+/// How long the learner may take to start serving (building sources, binding).
+const LEARNER_START: Duration = Duration::from_secs(120);
+/// How long the learner may take for its final checkpoint after SIGTERM.
+const LEARNER_STOP: Duration = Duration::from_secs(120);
+/// How long actors get to exit by themselves once the learner has finished.
+const ACTOR_STOP: Duration = Duration::from_secs(10);
+/// Most actors an iceoryx2 run has room for (the services' publisher limit).
+const MAX_ICEORYX_ACTORS: usize = 16;
+
+/// What `iob launch` was asked to do.
+#[derive(Debug, Clone)]
+pub struct LaunchOptions {
+    pub actors: usize,
+    /// Run folder to create (default: `<run.out_dir>/<run.name>-<time>`).
+    pub out: Option<PathBuf>,
+    /// The `iob` program to spawn as learner and actors.
+    pub exe: PathBuf,
+    /// Print a status line this often (None: never).
+    pub status_every: Option<Duration>,
+    /// Restarts allowed per actor before it is left down.
+    pub max_restarts: u32,
+}
+
+/// How a launched run ended.
+#[derive(Debug, Clone, Serialize)]
+pub struct LaunchReport {
+    pub run_dir: PathBuf,
+    /// The learner's summary (absent if it died without one).
+    pub summary: Option<LearnerSummary>,
+    pub actor_restarts: u32,
+    pub interrupted: bool,
+}
+
+#[derive(Serialize)]
+struct Processes {
+    launcher: u32,
+    learner: u32,
+    actors: BTreeMap<String, u32>,
+}
+
+struct ActorProc {
+    name: String,
+    child: Option<Child>,
+    restarts: u32,
+}
+
+/// Sends SIGTERM, the signal every role handles by stopping cleanly.
+fn terminate(child: &Child) {
+    // SAFETY: kill(2) with a pid we spawned and still own (not yet reaped), so it cannot
+    // name an unrelated process; it has no memory effects.
+    unsafe {
+        libc::kill(child.id() as libc::pid_t, libc::SIGTERM);
+    }
+}
+
+/// Waits up to `limit` for `child`, then kills it.
+fn wait_or_kill(child: &mut Child, limit: Duration) -> Option<ExitStatus> {
+    let start = Instant::now();
+    while start.elapsed() < limit {
+        if let Ok(Some(status)) = child.try_wait() {
+            return Some(status);
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let _ = child.kill();
+    child.wait().ok()
+}
+
+fn log_file(path: &Path) -> Result<(Stdio, Stdio)> {
+    let file: File = OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(path)
+        .with_context(|| format!("cannot open log file {}", path.display()))?;
+    let err = file
+        .try_clone()
+        .with_context(|| format!("cannot share log file {}", path.display()))?;
+    Ok((Stdio::from(file), Stdio::from(err)))
+}
+
+/// The last lines of a log, to show why a process died.
+fn tail(path: &Path, lines: usize) -> String {
+    let text = std::fs::read_to_string(path).unwrap_or_default();
+    let all: Vec<&str> = text.lines().collect();
+    all[all.len().saturating_sub(lines)..].join("\n")
+}
+
+struct Supervisor {
+    run: RunDir,
+    exe: PathBuf,
+    config_path: PathBuf,
+    addr: String,
+    learner: Child,
+    actors: Vec<ActorProc>,
+}
+
+impl Supervisor {
+    fn spawn_actor(&self, name: &str) -> Result<Child> {
+        let log = self.run.logs().join(format!("{name}.log"));
+        let (out, err) = log_file(&log)?;
+        Command::new(&self.exe)
+            .arg("actor")
+            .arg("--config")
+            .arg(&self.config_path)
+            .arg("--learner")
+            .arg(&self.addr)
+            .arg("--id")
+            .arg(name)
+            .stdin(Stdio::null())
+            .stdout(out)
+            .stderr(err)
+            .spawn()
+            .with_context(|| format!("cannot start {name} ({})", self.exe.display()))
+    }
+
+    fn write_processes(&self) -> Result<()> {
+        let p = Processes {
+            launcher: std::process::id(),
+            learner: self.learner.id(),
+            actors: self
+                .actors
+                .iter()
+                .filter_map(|a| Some((a.name.clone(), a.child.as_ref()?.id())))
+                .collect(),
+        };
+        write_atomic(
+            &self.run.root().join("processes.json"),
+            &serde_json::to_vec_pretty(&p)?,
+        )
+    }
+
+    /// Restarts actors that died with an error; one that exited cleanly saw the run end.
+    fn supervise_actors(&mut self, max_restarts: u32) -> Result<u32> {
+        let mut restarted = 0;
+        for i in 0..self.actors.len() {
+            let Some(child) = self.actors[i].child.as_mut() else {
+                continue;
+            };
+            let Ok(Some(status)) = child.try_wait() else {
+                continue;
+            };
+            let name = self.actors[i].name.clone();
+            self.actors[i].child = None;
+            if status.success() {
+                tracing::info!(actor = %name, "actor finished");
+                continue;
+            }
+            if self.actors[i].restarts >= max_restarts {
+                tracing::error!(actor = %name, %status, limit = max_restarts, log = %self.run.logs().join(format!("{name}.log")).display(), "actor died too often; leaving it down");
+                continue;
+            }
+            self.actors[i].restarts += 1;
+            tracing::warn!(actor = %name, %status, restart = self.actors[i].restarts, limit = max_restarts, "actor died; restarting it");
+            self.actors[i].child = Some(self.spawn_actor(&name)?);
+            restarted += 1;
+        }
+        if restarted > 0 {
+            self.write_processes()?;
+        }
+        Ok(restarted)
+    }
+
+    fn stop_actors(&mut self, politely_for: Duration) {
+        let start = Instant::now();
+        while start.elapsed() < politely_for
+            && self.actors.iter_mut().any(|a| {
+                a.child
+                    .as_mut()
+                    .is_some_and(|c| matches!(c.try_wait(), Ok(None)))
+            })
+        {
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        for a in &mut self.actors {
+            if let Some(child) = a.child.as_mut() {
+                if matches!(child.try_wait(), Ok(None)) {
+                    terminate(child);
+                }
+                wait_or_kill(child, Duration::from_secs(5));
+            }
+        }
+    }
+}
+
+/// Runs a learner and `options.actors` actors until the run ends or Ctrl-C.
+pub fn launch(config: &RunConfig, options: &LaunchOptions) -> Result<LaunchReport> {
+    anyhow::ensure!(options.actors >= 1, "--actors must be at least 1");
+    if config.distributed.transport == Transport::Iceoryx2 && options.actors > MAX_ICEORYX_ACTORS {
+        bail!(
+            "--actors {}: the iceoryx2 transport has room for {MAX_ICEORYX_ACTORS} actors; use distributed.transport = \"grpc\" for more",
+            options.actors
+        );
+    }
+    let stop = Arc::new(AtomicBool::new(false));
+    {
+        let stop = stop.clone();
+        let _ = ctrlc::set_handler(move || stop.store(true, Ordering::SeqCst));
+    }
+    let run = RunDir::create(config, options.out.as_deref())?;
+    let config_path = run.root().join("config.toml");
+    let learner_log = run.logs().join("learner.log");
+    let (out, err) = log_file(&learner_log)?;
+    let mut learner = Command::new(&options.exe)
+        .arg("learner")
+        .arg("--config")
+        .arg(&config_path)
+        .arg("--out")
+        .arg(run.root())
+        .stdin(Stdio::null())
+        .stdout(out)
+        .stderr(err)
+        .spawn()
+        .with_context(|| format!("cannot start the learner ({})", options.exe.display()))?;
+
+    // The learner writes its bound address once it serves.
+    let addr_path = run.root().join(ADDR_FILE);
+    let start = Instant::now();
+    let addr = loop {
+        if let Ok(addr) = std::fs::read_to_string(&addr_path) {
+            break addr.trim().to_owned();
+        }
+        if let Ok(Some(status)) = learner.try_wait() {
+            bail!(
+                "the learner exited ({status}) before serving; its log {} ends with:\n{}",
+                learner_log.display(),
+                tail(&learner_log, 15)
+            );
+        }
+        if stop.load(Ordering::SeqCst) || start.elapsed() > LEARNER_START {
+            terminate(&learner);
+            wait_or_kill(&mut learner, Duration::from_secs(10));
+            bail!(
+                "the learner did not start serving within {LEARNER_START:?} (or interrupted); see {}",
+                learner_log.display()
+            );
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    tracing::info!(run = %run.root().display(), learner = %addr, actors = options.actors, "launching");
+
+    let mut sup = Supervisor {
+        run,
+        exe: options.exe.clone(),
+        config_path,
+        addr,
+        learner,
+        actors: Vec::new(),
+    };
+    for i in 0..options.actors {
+        let name = format!("actor-{i}");
+        let child = sup.spawn_actor(&name)?;
+        sup.actors.push(ActorProc {
+            name,
+            child: Some(child),
+            restarts: 0,
+        });
+    }
+    sup.write_processes()?;
+
+    let total = config.run.total_env_steps;
+    let token = (!config.distributed.token.is_empty()).then_some(config.distributed.token.as_str());
+    let mut last_status = Instant::now();
+    let mut restarts = 0;
+    let mut interrupted = false;
+    let learner_status = loop {
+        if stop.load(Ordering::SeqCst) {
+            interrupted = true;
+            tracing::warn!("interrupted: stopping the learner (final checkpoint) and the actors");
+            terminate(&sup.learner);
+            break wait_or_kill(&mut sup.learner, LEARNER_STOP);
+        }
+        if let Ok(Some(status)) = sup.learner.try_wait() {
+            break Some(status);
+        }
+        restarts += sup.supervise_actors(options.max_restarts)?;
+        if let Some(every) = options.status_every
+            && last_status.elapsed() >= every
+        {
+            last_status = Instant::now();
+            match status::query(&sup.addr, token) {
+                Ok(s) => println!("{}", status::to_line(&s, total)),
+                Err(e) => tracing::debug!(error = %e, "no status"),
+            }
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    sup.stop_actors(if interrupted {
+        Duration::ZERO
+    } else {
+        ACTOR_STOP
+    });
+
+    let run_dir = sup.run.root().to_owned();
+    let summary: Option<LearnerSummary> = std::fs::read(run_dir.join("summary.json"))
+        .ok()
+        .and_then(|b| serde_json::from_slice(&b).ok());
+    match learner_status {
+        Some(s) if s.success() => {}
+        other => {
+            let log = run_dir.join("logs/learner.log");
+            let how = other.map_or("did not stop".to_owned(), |s| s.to_string());
+            bail!(
+                "the learner failed ({how}); its log {} ends with:\n{}",
+                log.display(),
+                tail(&log, 15)
+            );
+        }
+    }
+    Ok(LaunchReport {
+        run_dir,
+        summary,
+        actor_restarts: restarts,
+        interrupted,
+    })
+}

@@ -1,0 +1,846 @@
+//! The learner role (`iob learner`): owns the replay buffer and the gradient updates (the
+//! [`Agent`]), and serves the actors.
+//!
+//! * Transitions arrive as validated [`TransitionBatch`]es, over iceoryx2 shared memory or
+//!   gRPC (`distributed.transport`); registration and status always go over gRPC. A batch
+//!   enters replay whole or not at all.
+//! * The [`RateLimiter`] keeps updates per env step at `distributed.samples_per_insert`:
+//!   the learner waits for data when ahead, and stops draining the transport when behind,
+//!   so that actors block through the transport's backpressure.
+//! * The [`WeightsBroadcaster`] publishes actor (and, for ε > 0, critic) weights every
+//!   `distributed.weights_every` updates.
+//! * Like `iob train` it evaluates on its own environment, writes the metrics CSVs,
+//!   checkpoints (with its counters, so `--resume` continues from them) and a summary.
+//! * Ctrl-C / SIGTERM stop it with a final checkpoint; it stops by itself after
+//!   `run.total_env_steps`, after telling the actors (status `env_steps` at the total)
+//!   for a short grace period.
+//!
+//! Weights version `v` is the learner's update count plus one, so that the initial weights
+//! (no updates yet) can be broadcast too: version 0 means "none" on the wire.
+
+use std::collections::BTreeMap;
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, bail};
+use iob_agent::{Agent, EvalResult, Transition, Weights};
+use iob_config::{RunConfig, Transport};
+use iob_env::Environment;
+use iob_proto::v1;
+use iob_transport::grpc::{
+    GrpcLearnerServer, GrpcServerConfig, LearnerControl, ServerTls, StreamKind,
+};
+use iob_transport::iceoryx::IceoryxConfig;
+use iob_transport::select::{DataPath, learner_channels};
+use iob_transport::{
+    ActorRegistry, RejectCounters, Shape, TransitionBatch, TransitionReceiver, WeightsBlob,
+    WeightsPublisher,
+};
+use serde::{Deserialize, Serialize};
+
+use crate::envs::{make_env, make_sources};
+use crate::metrics::{EvalRecord, MetricsWindow, candidate_columns, crossed, progress_bar};
+use crate::rate_limiter::RateLimiter;
+use crate::run_dir::{CsvLog, RunDir, write_atomic};
+use crate::trainer::{LATEST, TrainSummary};
+
+/// The learner's counters, saved beside each checkpoint.
+pub const LEARNER_STATE: &str = "learner.json";
+/// File in the run folder holding the address the learner's gRPC service is bound to
+/// (useful with port 0; `iob launch` reads it to start the actors).
+pub const ADDR_FILE: &str = "learner.addr";
+
+/// Batches the transport queues for the learner (per actor with iceoryx2, at least one
+/// per actor with gRPC) before actors wait.
+pub const QUEUED_BATCHES: usize = 2;
+/// Batches taken from the transport before the learner updates again.
+const MAX_DRAIN: usize = 8;
+/// Updates in a row before the learner looks at the transport, the clock and Ctrl-C again.
+const UPDATE_CHUNK: usize = 32;
+/// How long the learner waits for a batch when it owes no update.
+const DATA_WAIT: Duration = Duration::from_millis(20);
+/// An actor is shown as connected if it was heard from this recently (iceoryx2 has no
+/// per-actor stream to watch).
+const SEEN_RECENTLY: Duration = Duration::from_secs(5);
+/// After the run, how long the learner keeps answering (run over) before it exits.
+const END_GRACE: Duration = Duration::from_secs(5);
+
+/// What `iob learner` was asked to do.
+#[derive(Debug, Clone, Default)]
+pub struct LearnerOptions {
+    /// Run folder to create (default: `<run.out_dir>/<run.name>-<time>`).
+    pub out: Option<PathBuf>,
+    /// Address to listen on instead of `distributed.listen` (port 0: any free port).
+    pub listen: Option<String>,
+    pub progress: bool,
+}
+
+/// The learner's counters, part of a checkpoint.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+struct LearnerCounters {
+    env_steps: u64,
+    updates: u64,
+    episodes: u64,
+    weights_version: u64,
+    limiter: RateLimiter,
+    #[serde(flatten)]
+    eval: EvalRecord,
+}
+
+/// `summary.json` of a distributed run: the trainer's summary plus the deployment.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct LearnerSummary {
+    #[serde(flatten)]
+    pub run: TrainSummary,
+    pub transport: String,
+    /// Updates per env step counted by the rate limiter (the target is `samples_per_insert`).
+    pub updates_per_env_step: f64,
+    pub actors_registered: usize,
+    pub rejected_batches: BTreeMap<String, u64>,
+    /// Env step of the checkpoint this process resumed from.
+    pub resumed_from_step: Option<u64>,
+}
+
+/// Starts a new distributed run and serves it to the end.
+pub fn run_learner(config: &RunConfig, options: &LearnerOptions) -> Result<LearnerSummary> {
+    let run = RunDir::create(config, options.out.as_deref())?;
+    Learner::new(config.clone(), run, false, options)?.run(options)
+}
+
+/// Continues the run in `run_dir` from its latest checkpoint.
+pub fn resume_learner(run_dir: &Path, options: &LearnerOptions) -> Result<LearnerSummary> {
+    let run = RunDir::open(run_dir)?;
+    let config = RunConfig::load(run.root().join("config.toml"))?;
+    let checkpoint = run.checkpoints().join(LATEST);
+    if !checkpoint.is_file() {
+        bail!(
+            "{} has no checkpoint to resume from ({} is missing)",
+            run_dir.display(),
+            checkpoint.display()
+        );
+    }
+    Learner::new(config, run, true, options)?.run(options)
+}
+
+/// One registered actor, as the status service shows it.
+#[derive(Debug, Clone)]
+struct ActorEntry {
+    index: u32,
+    hostname: String,
+    weights_version: u64,
+    env_steps: u64,
+    episodes: u64,
+    last_seen: Instant,
+    open_streams: u32,
+}
+
+/// The learner's state as the gRPC service sees it: the actor registry and the latest
+/// status snapshot, shared between the learner loop and the service's workers.
+struct LearnerShared {
+    session_id: String,
+    actors: Mutex<BTreeMap<String, ActorEntry>>,
+    snapshot: Mutex<v1::StatusReply>,
+}
+
+impl LearnerShared {
+    fn new(session_id: String) -> Self {
+        Self {
+            session_id,
+            actors: Mutex::new(BTreeMap::new()),
+            snapshot: Mutex::new(v1::StatusReply::default()),
+        }
+    }
+
+    fn actors(&self) -> std::sync::MutexGuard<'_, BTreeMap<String, ActorEntry>> {
+        // A panic elsewhere must not take the status service down with it.
+        self.actors.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    fn note_batch(&self, batch: &TransitionBatch) {
+        if let Some(a) = self.actors().get_mut(&batch.actor_id) {
+            a.weights_version = a.weights_version.max(batch.weights_version);
+            a.env_steps += batch.count as u64;
+            a.episodes += batch.episodes.len() as u64;
+            a.last_seen = Instant::now();
+        }
+    }
+
+    fn actor_table(&self, learner_version: u64) -> (Vec<v1::ActorStatus>, u32) {
+        let actors = self.actors();
+        let now = Instant::now();
+        let mut connected = 0;
+        let table = actors
+            .iter()
+            .map(|(id, a)| {
+                let since = now.duration_since(a.last_seen);
+                let is_connected = a.open_streams > 0 || since < SEEN_RECENTLY;
+                connected += u32::from(is_connected);
+                v1::ActorStatus {
+                    actor_id: id.clone(),
+                    connected: is_connected,
+                    weights_version: a.weights_version,
+                    lag: learner_version.saturating_sub(a.weights_version),
+                    env_steps: a.env_steps,
+                    episodes: a.episodes,
+                    last_seen_ms: since.as_millis() as u64,
+                }
+            })
+            .collect();
+        (table, connected)
+    }
+
+    fn any_stream_open(&self) -> bool {
+        self.actors().values().any(|a| a.open_streams > 0)
+    }
+}
+
+impl ActorRegistry for LearnerShared {
+    fn is_registered(&self, actor_id: &str) -> bool {
+        self.actors().contains_key(actor_id)
+    }
+}
+
+impl LearnerControl for LearnerShared {
+    fn register(&self, request: &v1::RegisterRequest) -> Result<v1::RegisterReply, tonic::Status> {
+        let mut actors = self.actors();
+        let next = actors.len() as u32;
+        let entry = actors.entry(request.actor_id.clone()).or_insert_with(|| {
+            tracing::info!(actor = %request.actor_id, host = %request.hostname, index = next, "actor registered");
+            ActorEntry {
+                index: next,
+                hostname: request.hostname.clone(),
+                weights_version: 0,
+                env_steps: 0,
+                episodes: 0,
+                last_seen: Instant::now(),
+                open_streams: 0,
+            }
+        });
+        entry.last_seen = Instant::now();
+        entry.hostname.clone_from(&request.hostname);
+        Ok(v1::RegisterReply {
+            accepted: true,
+            actor_index: entry.index,
+            session_id: self.session_id.clone(),
+            // The service fills in the newest published version.
+            weights_version: 0,
+            message: format!("welcome, {} (actor {})", request.actor_id, entry.index),
+        })
+    }
+
+    fn status(&self) -> v1::StatusReply {
+        let mut reply = self
+            .snapshot
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .clone();
+        let (actors, connected) = self.actor_table(reply.weights_version);
+        reply.actors = actors;
+        reply.actors_connected = connected;
+        reply.session_id.clone_from(&self.session_id);
+        reply
+    }
+
+    fn on_stream(&self, actor_id: &str, _kind: StreamKind, open: bool) {
+        if let Some(a) = self.actors().get_mut(actor_id) {
+            a.open_streams = if open {
+                a.open_streams + 1
+            } else {
+                a.open_streams.saturating_sub(1)
+            };
+            a.last_seen = Instant::now();
+        }
+    }
+
+    fn on_weights_sent(&self, actor_id: &str, version: u64) {
+        if let Some(a) = self.actors().get_mut(actor_id) {
+            a.weights_version = a.weights_version.max(version);
+        }
+    }
+}
+
+/// The weights broadcaster (Reverb's "variable source"): the newest weights to every
+/// actor, over the run's transport.
+pub struct WeightsBroadcaster {
+    publisher: Box<dyn WeightsPublisher>,
+}
+
+impl WeightsBroadcaster {
+    /// Publishes `weights` as version `version`.
+    fn publish(&mut self, weights: &Weights, version: u64) -> Result<()> {
+        let blob = WeightsBlob {
+            version,
+            data: weights.data.clone(),
+            layout: serde_json::to_string(&weights.layout)
+                .context("cannot serialise the weights layout")?,
+        };
+        self.publisher
+            .publish(&blob)
+            .with_context(|| format!("cannot broadcast weights version {version}"))
+    }
+
+    /// Hands the newest version to actors that subscribed since (iceoryx2 needs this).
+    fn tick(&mut self) {
+        if let Err(e) = self.publisher.serve_new_subscribers() {
+            tracing::warn!(error = %e, "weights broadcaster: cannot serve new subscribers");
+        }
+    }
+}
+
+/// The run's data path: iceoryx2 or gRPC (registration and status are gRPC either way).
+pub fn data_path(config: &RunConfig) -> DataPath {
+    match config.distributed.transport {
+        Transport::Grpc => DataPath::Grpc,
+        Transport::Iceoryx2 => DataPath::Iceoryx2,
+    }
+}
+
+/// The iceoryx2 settings both sides derive from the config and the learner's port, so a
+/// restarted learner (same port) opens the same services its actors still publish to.
+pub fn iceoryx_config(config: &RunConfig, shape: Shape, learner_port: u16) -> IceoryxConfig {
+    let name: String = config
+        .run
+        .name
+        .chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || c == '-' {
+                c
+            } else {
+                '_'
+            }
+        })
+        .collect();
+    let mut c = IceoryxConfig::new(
+        format!("{name}-{learner_port}"),
+        shape,
+        config.distributed.batch_transitions,
+    );
+    c.buffer_batches = QUEUED_BATCHES;
+    c
+}
+
+/// Transitions-per-second and updates-per-second over the last few seconds.
+struct Rates {
+    at: Instant,
+    env_steps: u64,
+    updates: u64,
+    per_sec: (f64, f64),
+}
+
+impl Rates {
+    fn tick(&mut self, env_steps: u64, updates: u64) -> (f64, f64) {
+        let dt = self.at.elapsed().as_secs_f64();
+        if dt >= 2.0 {
+            self.per_sec = (
+                (env_steps - self.env_steps) as f64 / dt,
+                (updates.saturating_sub(self.updates)) as f64 / dt,
+            );
+            *self = Rates {
+                at: Instant::now(),
+                env_steps,
+                updates,
+                per_sec: self.per_sec,
+            };
+        } else if self.per_sec == (0.0, 0.0) && dt > 0.2 {
+            // Something to show before the first full window.
+            return (
+                (env_steps - self.env_steps) as f64 / dt,
+                (updates.saturating_sub(self.updates)) as f64 / dt,
+            );
+        }
+        self.per_sec
+    }
+}
+
+/// The learner's metrics files and the update metrics since the last row.
+struct Logs {
+    updates: CsvLog,
+    eval: CsvLog,
+    episodes: CsvLog,
+    window: MetricsWindow,
+    progress: indicatif::ProgressBar,
+}
+
+struct Learner {
+    config: RunConfig,
+    run: RunDir,
+    agent: Agent,
+    eval_env: Box<dyn Environment>,
+    counters: LearnerCounters,
+    shared: Arc<LearnerShared>,
+    server: Option<GrpcLearnerServer>,
+    transitions: Box<dyn TransitionReceiver>,
+    broadcaster: WeightsBroadcaster,
+    rejects: Arc<RejectCounters>,
+    candidate_names: Vec<String>,
+    guidance: Vec<f64>,
+    resumed_from: Option<u64>,
+    /// Newest weights version this process has broadcast (a restarted learner publishes
+    /// its checkpoint's weights again).
+    published: u64,
+    /// `(env step, updates)` of the newest checkpoint and evaluation of this process.
+    checkpointed_at: Option<(u64, u64)>,
+    evaluated_at: Option<(u64, u64)>,
+    last_eval_result: Option<EvalResult>,
+}
+
+impl Learner {
+    fn new(config: RunConfig, run: RunDir, resume: bool, options: &LearnerOptions) -> Result<Self> {
+        iob_agent::set_threads(config.run.threads);
+        let device = iob_agent::parse_device(&config.run.device)?;
+        let eval_env = make_env(&config.env.task)?;
+        let (obs_dim, act_dim) = (eval_env.obs_dim(), eval_env.action_dim());
+        let sources = make_sources(&config, obs_dim, act_dim)?;
+        let shape = Shape {
+            obs_dim,
+            action_dim: act_dim,
+            num_sources: sources.len(),
+        };
+        let mut agent = Agent::new(
+            &config.agent,
+            obs_dim,
+            act_dim,
+            sources,
+            device,
+            config.run.seed,
+        )
+        .context("cannot build the agent")?;
+        let d = &config.distributed;
+        let mut counters = LearnerCounters {
+            env_steps: 0,
+            updates: 0,
+            episodes: 0,
+            weights_version: 0,
+            limiter: RateLimiter::new(d.samples_per_insert, d.rate_tolerance),
+            eval: EvalRecord::default(),
+        };
+        let mut resumed_from = None;
+        if resume {
+            let path = run.checkpoints().join(LATEST);
+            agent
+                .load_checkpoint(&path)
+                .with_context(|| format!("cannot resume from {}", path.display()))?;
+            let state_path = run.checkpoints().join(LEARNER_STATE);
+            let text = std::fs::read_to_string(&state_path).with_context(|| {
+                format!("the checkpoint has no {} beside it", state_path.display())
+            })?;
+            counters = serde_json::from_str(&text)
+                .with_context(|| format!("{} is corrupt", state_path.display()))?;
+            anyhow::ensure!(
+                counters.env_steps == agent.env_steps() && counters.updates == agent.updates(),
+                "{} (step {}, update {}) does not belong to the checkpoint (step {}, update {})",
+                state_path.display(),
+                counters.env_steps,
+                counters.updates,
+                agent.env_steps(),
+                agent.updates()
+            );
+            counters.limiter = counters
+                .limiter
+                .clone()
+                .with_settings(d.samples_per_insert, d.rate_tolerance);
+            resumed_from = Some(counters.env_steps);
+            tracing::info!(
+                env_step = counters.env_steps,
+                updates = counters.updates,
+                "resuming from checkpoint"
+            );
+        }
+
+        let listen_text = options.listen.as_deref().unwrap_or(&d.listen);
+        let listen: SocketAddr = listen_text
+            .parse()
+            .with_context(|| format!("--listen / distributed.listen: {listen_text:?} is not an address like 127.0.0.1:50051"))?;
+        let session_id = format!(
+            "{:x}-{:x}",
+            std::process::id(),
+            std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map(|t| t.as_nanos())
+                .unwrap_or(0)
+        );
+        let shared = Arc::new(LearnerShared::new(session_id));
+        let mut server_config = GrpcServerConfig::new(listen, shape);
+        server_config.token = (!d.token.is_empty()).then(|| d.token.clone());
+        server_config.shutdown_grace = Duration::from_secs(2);
+        // Batches queued beyond what the rate limiter allows only make actors act on staler
+        // weights; a small queue keeps backpressure prompt.
+        server_config.channel_capacity = QUEUED_BATCHES.max(d.actors);
+        server_config.tls = match (&d.tls_cert, &d.tls_key) {
+            (Some(cert), Some(key)) => Some(ServerTls::from_files(cert, key, None).with_context(|| {
+                "distributed.tls_cert / distributed.tls_key: cannot read the learner's TLS files".to_owned()
+            })?),
+            _ => None,
+        };
+        let endpoints = GrpcLearnerServer::serve_blocking(server_config, shared.clone())
+            .with_context(|| {
+                format!(
+                    "cannot start the learner service on {listen} (distributed.listen / --listen)"
+                )
+            })?;
+        let local = endpoints.server.local_addr();
+        let rejects = endpoints.counters.clone();
+        let ice = iceoryx_config(&config, shape, local.port());
+        let registry: Arc<dyn ActorRegistry> = shared.clone();
+        let (server, channels) = learner_channels(data_path(&config), endpoints, &ice, registry)
+            .with_context(|| {
+                format!(
+                    "cannot open the learner's {:?} channels (distributed.transport)",
+                    d.transport
+                )
+            })?;
+        write_atomic(&run.root().join(ADDR_FILE), local.to_string().as_bytes())?;
+        let candidate_names = candidate_columns(&agent);
+        Ok(Self {
+            config,
+            run,
+            agent,
+            eval_env,
+            counters,
+            shared,
+            server: Some(server),
+            transitions: channels.transitions,
+            broadcaster: WeightsBroadcaster {
+                publisher: channels.weights,
+            },
+            rejects,
+            candidate_names,
+            guidance: Vec::new(),
+            resumed_from,
+            published: 0,
+            checkpointed_at: None,
+            evaluated_at: None,
+            last_eval_result: None,
+        })
+    }
+
+    /// The next validated batch, waiting up to `wait`.
+    fn recv(&mut self, wait: Duration) -> Result<Option<TransitionBatch>> {
+        self.transitions
+            .recv_timeout(wait)
+            .context("the transition channel failed")
+    }
+
+    /// The adder's counterpart: a batch into replay, whole.
+    fn ingest(&mut self, batch: &TransitionBatch, episode_log: &mut CsvLog) -> Result<()> {
+        let s = batch.shape;
+        let (o, a, src) = (s.obs_dim, s.action_dim, s.num_sources * s.action_dim);
+        let to64 = |v: &[f32]| v.iter().map(|&x| f64::from(x)).collect::<Vec<_>>();
+        for i in 0..batch.count {
+            self.agent.observe(&Transition {
+                obs: to64(&batch.obs[i * o..(i + 1) * o]),
+                action: to64(&batch.actions[i * a..(i + 1) * a]),
+                reward: f64::from(batch.rewards[i]),
+                next_obs: to64(&batch.next_obs[i * o..(i + 1) * o]),
+                terminated: batch.terminated[i],
+                truncated: batch.truncated[i],
+                source_mean: batch.source_mean[i * src..(i + 1) * src].to_vec(),
+                source_log_std: batch.source_log_std[i * src..(i + 1) * src].to_vec(),
+            })?;
+            // Update credit as the trainer gives it: only once updates may start.
+            if self.agent.ready_to_update() {
+                self.counters.limiter.inserted(1);
+            }
+        }
+        self.counters.env_steps = self.agent.env_steps();
+        let index = self
+            .shared
+            .actors()
+            .get(&batch.actor_id)
+            .map_or(-1.0, |a| f64::from(a.index));
+        for e in &batch.episodes {
+            self.counters.episodes += 1;
+            episode_log.write(&[
+                ("env_step", self.counters.env_steps as f64),
+                ("return", f64::from(e.episode_return)),
+                ("success", f64::from(u8::from(e.success))),
+                ("length", f64::from(e.length)),
+                ("actor", index),
+            ])?;
+        }
+        self.shared.note_batch(batch);
+        Ok(())
+    }
+
+    fn broadcast(&mut self) -> Result<()> {
+        let version = self.agent.updates() + 1;
+        if version <= self.published {
+            return Ok(());
+        }
+        let weights = self
+            .agent
+            .weights()
+            .context("cannot collect the weights to broadcast")?;
+        self.broadcaster.publish(&weights, version)?;
+        self.published = version;
+        self.counters.weights_version = version;
+        Ok(())
+    }
+
+    fn publish_status(&self, rates: (f64, f64)) {
+        let c = &self.counters;
+        let mut names = self.agent.source_names();
+        names.push("target".into());
+        let reply = v1::StatusReply {
+            env_steps: c.env_steps,
+            updates: self.agent.updates(),
+            updates_per_env_step: c.limiter.ratio(),
+            replay_size: self.agent.replay().len() as u64,
+            weights_version: c.weights_version,
+            episodes: c.episodes,
+            has_eval: c.eval.last_eval.is_some(),
+            last_eval_success: c.eval.last_eval.map_or(0.0, |(_, s)| s),
+            guidance_fractions: names
+                .into_iter()
+                .zip(self.guidance.iter().copied())
+                .collect(),
+            transitions_per_sec: rates.0,
+            updates_per_sec: rates.1,
+            ..Default::default()
+        };
+        *self
+            .shared
+            .snapshot
+            .lock()
+            .unwrap_or_else(|p| p.into_inner()) = reply;
+    }
+
+    fn run(mut self, options: &LearnerOptions) -> Result<LearnerSummary> {
+        let stop = Arc::new(AtomicBool::new(false));
+        {
+            let stop = stop.clone();
+            // A second handler in one process (tests) is refused; the first one still works.
+            let _ = ctrlc::set_handler(move || stop.store(true, Ordering::SeqCst));
+        }
+        let cfg = self.config.clone();
+        let total = cfg.run.total_env_steps;
+        let batch_hint = cfg.distributed.batch_transitions;
+        let progress = progress_bar(options.progress, total, self.counters.env_steps);
+        let mut logs = Logs {
+            updates: CsvLog::open(self.run.metrics_path("updates"))?,
+            eval: CsvLog::open(self.run.metrics_path("eval"))?,
+            episodes: CsvLog::open(self.run.metrics_path("episodes"))?,
+            window: MetricsWindow::default(),
+            progress,
+        };
+        let started = Instant::now();
+        let start_steps = self.counters.env_steps;
+        let mut rates = Rates {
+            at: started,
+            env_steps: start_steps,
+            updates: self.agent.updates(),
+            per_sec: (0.0, 0.0),
+        };
+        let mut last_tick = Instant::now();
+        let mut interrupted = false;
+        tracing::info!(
+            run = %self.run.root().display(), task = %cfg.env.task, algorithm = ?cfg.agent.algorithm,
+            transport = ?cfg.distributed.transport, from_step = self.counters.env_steps,
+            addr = %self.server.as_ref().map(|s| s.local_addr().to_string()).unwrap_or_default(), "learner serving"
+        );
+        // The initial weights, so that every actor acts with the learner's networks.
+        self.broadcast()?;
+        self.publish_status((0.0, 0.0));
+
+        loop {
+            if stop.load(Ordering::SeqCst) {
+                interrupted = true;
+                tracing::warn!(
+                    env_step = self.counters.env_steps,
+                    "interrupted: writing a final checkpoint"
+                );
+                break;
+            }
+            let limiter = &self.counters.limiter;
+            if self.counters.env_steps >= total && !limiter.can_update() {
+                break;
+            }
+            // Drain (unless the learner is too far behind: then the actors wait).
+            let mut drained = 0;
+            while drained < MAX_DRAIN
+                && self.counters.env_steps < total
+                && self.counters.limiter.can_insert(batch_hint)
+            {
+                let wait = if drained == 0 && !self.counters.limiter.can_update() {
+                    DATA_WAIT
+                } else {
+                    Duration::ZERO
+                };
+                let Some(batch) = self.recv(wait)? else { break };
+                let before = self.counters.env_steps;
+                self.ingest(&batch, &mut logs.episodes)?;
+                self.periodic(before, &mut logs, started, start_steps)?;
+                drained += 1;
+            }
+            // Update, as far as the data allows.
+            let mut n = 0;
+            while n < UPDATE_CHUNK && self.counters.limiter.can_update() {
+                let m = self.agent.update(self.agent.env_steps())?;
+                if !m.guidance_fractions.is_empty() {
+                    self.guidance.clone_from(&m.guidance_fractions);
+                }
+                logs.window.add(&m);
+                self.counters.limiter.updated();
+                n += 1;
+                if self.agent.updates() % cfg.distributed.weights_every == 0 {
+                    self.broadcast()?;
+                }
+            }
+            self.counters.updates = self.agent.updates();
+            let t = self.counters.env_steps;
+            if last_tick.elapsed() >= Duration::from_millis(100) {
+                self.broadcaster.tick();
+                self.publish_status(rates.tick(t, self.agent.updates()));
+                last_tick = Instant::now();
+            }
+        }
+        logs.progress.finish_and_clear();
+        self.counters.updates = self.agent.updates();
+        // Actors act on the newest weights until the very end.
+        self.broadcast()?;
+
+        let t = self.counters.env_steps;
+        // The final evaluation and checkpoint come after the owed updates.
+        let now = (t, self.agent.updates());
+        let final_eval = if interrupted || cfg.run.eval_episodes == 0 {
+            None
+        } else if self.evaluated_at == Some(now) {
+            self.last_eval_result
+        } else {
+            Some(self.evaluate(t, &mut logs.eval)?)
+        };
+        if self.checkpointed_at != Some(now) {
+            self.checkpoint()?;
+        }
+        self.agent
+            .export_actor(&self.run.root().join("actor.safetensors"))
+            .context("cannot export the trained actor")?;
+        self.publish_status(rates.tick(t, self.agent.updates()));
+        let wall = started.elapsed().as_secs_f64();
+        let summary = LearnerSummary {
+            run: TrainSummary {
+                run_dir: self.run.root().to_owned(),
+                task: cfg.env.task.clone(),
+                algorithm: format!("{:?}", cfg.agent.algorithm).to_lowercase(),
+                env_steps: t,
+                updates: self.agent.updates(),
+                episodes: self.counters.episodes,
+                wall_seconds: wall,
+                env_steps_per_sec: (t - start_steps) as f64 / wall.max(1e-9),
+                first_success_step: self.counters.eval.first_success_step,
+                best_success_rate: self.counters.eval.best_success,
+                final_success_rate: final_eval.map(|r| r.success_rate),
+                final_mean_return: final_eval.map(|r| r.mean_return),
+                interrupted,
+            },
+            transport: format!("{:?}", cfg.distributed.transport).to_lowercase(),
+            updates_per_env_step: self.counters.limiter.ratio(),
+            actors_registered: self.shared.actors().len(),
+            rejected_batches: self.rejects.snapshot(),
+            resumed_from_step: self.resumed_from,
+        };
+        self.run.write_summary(&summary)?;
+        if !interrupted {
+            self.linger(&stop);
+        }
+        if let Some(server) = self.server.take()
+            && let Err(e) = server.shutdown_blocking()
+        {
+            tracing::warn!(error = %e, "learner service did not shut down cleanly");
+        }
+        Ok(summary)
+    }
+
+    /// The run is over: keep answering status (`env_steps` at the total tells actors to
+    /// exit) and drain, discarding, so no actor stays blocked in a send, until the actors
+    /// have gone or [`END_GRACE`] has passed.
+    fn linger(&mut self, stop: &AtomicBool) {
+        let start = Instant::now();
+        let mut last_batch = Instant::now();
+        while start.elapsed() < END_GRACE && !stop.load(Ordering::SeqCst) {
+            match self.recv(Duration::from_millis(50)) {
+                Ok(Some(_)) => last_batch = Instant::now(),
+                Ok(None) => {}
+                Err(_) => break,
+            }
+            let quiet = last_batch.elapsed() > Duration::from_millis(500);
+            if quiet
+                && !self.shared.any_stream_open()
+                && start.elapsed() > Duration::from_millis(1500)
+            {
+                break;
+            }
+        }
+    }
+
+    /// Metrics row, evaluation and checkpoint when the batch just taken crossed their
+    /// `run.*_every` multiple.
+    fn periodic(
+        &mut self,
+        before: u64,
+        logs: &mut Logs,
+        started: Instant,
+        start_steps: u64,
+    ) -> Result<()> {
+        let cfg = &self.config.run;
+        let (log_every, eval_every, checkpoint_every) =
+            (cfg.log_every, cfg.eval_every, cfg.checkpoint_every);
+        let t = self.counters.env_steps;
+        logs.progress.set_position(t.min(cfg.total_env_steps));
+        if crossed(before, t, log_every) {
+            let elapsed = started.elapsed().as_secs_f64().max(1e-9);
+            let row = logs.window.row(
+                t,
+                self.agent.updates(),
+                (t - start_steps) as f64 / elapsed,
+                &self.candidate_names,
+                false,
+            );
+            logs.updates.write(&row)?;
+            logs.window = MetricsWindow::default();
+        }
+        if crossed(before, t, eval_every) {
+            let r = self.evaluate(t, &mut logs.eval)?;
+            logs.progress
+                .set_message(format!("success {:.2}", r.success_rate));
+        }
+        if crossed(before, t, checkpoint_every) {
+            self.checkpoint()?;
+        }
+        Ok(())
+    }
+
+    fn evaluate(&mut self, t: u64, log: &mut CsvLog) -> Result<EvalResult> {
+        let (seed, episodes) = (self.config.run.seed, self.config.run.eval_episodes);
+        let r = self.counters.eval.evaluate(
+            &mut self.agent,
+            &mut self.eval_env,
+            seed,
+            t,
+            episodes,
+            log,
+        )?;
+        self.last_eval_result = Some(r);
+        self.evaluated_at = Some((t, self.agent.updates()));
+        Ok(r)
+    }
+
+    /// Writes the agent's checkpoint, then the learner's counters (last, so a crash in
+    /// between leaves a pair that `--resume` refuses rather than a silent mismatch).
+    fn checkpoint(&mut self) -> Result<()> {
+        let dir = self.run.checkpoints();
+        let path = dir.join(LATEST);
+        self.agent
+            .save_checkpoint(&path, self.config.run.checkpoint_replay)
+            .with_context(|| format!("cannot write checkpoint {}", path.display()))?;
+        self.counters.updates = self.agent.updates();
+        let state = serde_json::to_vec_pretty(&self.counters)?;
+        write_atomic(&dir.join(LEARNER_STATE), &state)?;
+        self.checkpointed_at = Some((self.counters.env_steps, self.counters.updates));
+        tracing::info!(env_step = self.counters.env_steps, updates = self.counters.updates, path = %path.display(), "checkpoint");
+        Ok(())
+    }
+}

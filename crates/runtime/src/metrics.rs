@@ -1,0 +1,203 @@
+//! Pieces the single-process trainer and the distributed learner share, so that both log,
+//! evaluate and summarise a run the same way: the window of update metrics behind each
+//! `updates.csv` row, the evaluation bookkeeping behind `eval.csv` and the summary, the
+//! evaluation seeds, and the progress bar.
+
+use anyhow::Result;
+use iob_agent::{Agent, EvalResult, UpdateMetrics, evaluate};
+use iob_env::Environment;
+use serde::{Deserialize, Serialize};
+
+use crate::run_dir::CsvLog;
+
+/// Seed of the environments after the boundary at `env_steps`: distinct per boundary.
+pub fn boundary_seed(seed: u64, env_steps: u64) -> u64 {
+    seed.wrapping_mul(0x9E37_79B9_7F4A_7C15)
+        .wrapping_add(env_steps.wrapping_mul(0xD1B5_4A32_D192_ED03))
+}
+
+/// The first multiple of `every` above `t` (`None` when `every` is 0: never).
+pub fn next_multiple(t: u64, every: u64) -> Option<u64> {
+    (every > 0).then(|| (t / every + 1) * every)
+}
+
+/// Whether going from `before` to `after` env steps crossed a multiple of `every`.
+pub fn crossed(before: u64, after: u64, every: u64) -> bool {
+    every > 0 && after / every > before / every
+}
+
+/// CSV column names of the guidance candidates (Figure 5): the sources, then the target
+/// policy; empty for SAC.
+pub fn candidate_columns(agent: &Agent) -> Vec<String> {
+    match agent.source_names() {
+        names if names.is_empty() => Vec::new(),
+        names => names
+            .into_iter()
+            .chain(["target".to_owned()])
+            .map(|n| format!("guidance_{n}"))
+            .collect(),
+    }
+}
+
+pub fn progress_bar(show: bool, total: u64, at: u64) -> indicatif::ProgressBar {
+    if !show {
+        return indicatif::ProgressBar::hidden();
+    }
+    let bar = indicatif::ProgressBar::new(total);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{spinner} [{elapsed_precise}] {bar:30} {human_pos}/{human_len} steps  {per_sec}  ETA {eta}  {msg}",
+        )
+        .expect("a valid progress template"),
+    );
+    bar.set_position(at);
+    bar
+}
+
+/// Evaluation history, part of a checkpoint's counters (serialised flat into them).
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+pub struct EvalRecord {
+    pub first_success_step: Option<u64>,
+    pub best_success: Option<f64>,
+    pub last_eval: Option<(u64, f64)>,
+}
+
+impl EvalRecord {
+    /// Runs `episodes` deterministic episodes at env step `t` on `env`, seeded from
+    /// `(seed, t)` so that an evaluation is reproducible, records it, and appends it to
+    /// `log`.
+    pub fn evaluate(
+        &mut self,
+        agent: &mut Agent,
+        env: &mut Box<dyn Environment>,
+        seed: u64,
+        t: u64,
+        episodes: usize,
+        log: &mut CsvLog,
+    ) -> Result<EvalResult> {
+        env.seed(boundary_seed(seed ^ 0xE7A1, t));
+        let r = evaluate(agent, env, episodes)?;
+        if r.success_rate > 0.0 && self.first_success_step.is_none() {
+            self.first_success_step = Some(t);
+        }
+        self.best_success = Some(
+            self.best_success
+                .map_or(r.success_rate, |b| b.max(r.success_rate)),
+        );
+        self.last_eval = Some((t, r.success_rate));
+        log.write(&[
+            ("env_step", t as f64),
+            ("success_rate", r.success_rate),
+            ("mean_return", r.mean_return),
+        ])?;
+        tracing::info!(
+            env_step = t,
+            success_rate = r.success_rate,
+            mean_return = r.mean_return,
+            "evaluation"
+        );
+        Ok(r)
+    }
+}
+
+/// Means of the update metrics since the last CSV row.
+#[derive(Default)]
+pub struct MetricsWindow {
+    pub updates: u64,
+    /// Env steps, and those where Behavior-π acted from the guidance policy; only the
+    /// single-process trainer sees the latter (actors keep their own count).
+    pub env_steps: u64,
+    pub guided: u64,
+    critic_loss: f64,
+    actor_loss: f64,
+    kl: f64,
+    alpha: f64,
+    entropy: f64,
+    q_mean: f64,
+    q_min: f64,
+    q_max: f64,
+    guidance: Vec<f64>,
+    guidance_updates: u64,
+}
+
+impl MetricsWindow {
+    pub fn add(&mut self, m: &UpdateMetrics) {
+        self.updates += 1;
+        self.critic_loss += m.critic_loss;
+        self.actor_loss += m.actor_loss;
+        self.kl += m.kl.unwrap_or(0.0);
+        self.alpha += m.alpha;
+        self.entropy += m.entropy;
+        self.q_mean += m.q_mean;
+        self.q_min += m.q_min;
+        self.q_max += m.q_max;
+        if !m.guidance_fractions.is_empty() {
+            self.guidance.resize(m.guidance_fractions.len(), 0.0);
+            for (g, f) in self.guidance.iter_mut().zip(&m.guidance_fractions) {
+                *g += f;
+            }
+            self.guidance_updates += 1;
+        }
+    }
+
+    /// Mean fraction of states guided by each candidate (sources, then target) in this
+    /// window; empty while guidance is off.
+    pub fn guidance_fractions(&self) -> Vec<f64> {
+        let g = self.guidance_updates.max(1) as f64;
+        self.guidance.iter().map(|f| f / g).collect()
+    }
+
+    /// One `updates.csv` row. `behavior_guided` adds the Behavior-π column, which only a
+    /// process that acts can fill.
+    pub fn row<'a>(
+        &self,
+        t: u64,
+        updates: u64,
+        steps_per_sec: f64,
+        names: &'a [String],
+        behavior_guided: bool,
+    ) -> Vec<(&'a str, f64)> {
+        let n = self.updates.max(1) as f64;
+        let mut row = vec![
+            ("env_step", t as f64),
+            ("updates", updates as f64),
+            ("steps_per_sec", steps_per_sec),
+            ("critic_loss", self.critic_loss / n),
+            ("actor_loss", self.actor_loss / n),
+            ("kl", self.kl / n),
+            ("alpha", self.alpha / n),
+            ("entropy", self.entropy / n),
+            ("q_mean", self.q_mean / n),
+            ("q_min", self.q_min / n),
+            ("q_max", self.q_max / n),
+        ];
+        if behavior_guided {
+            row.push((
+                "behavior_guided_fraction",
+                self.guided as f64 / self.env_steps.max(1) as f64,
+            ));
+        }
+        // Figure 5: the fraction of states whose guidance was each candidate.
+        let fractions = self.guidance_fractions();
+        for (i, name) in names.iter().enumerate() {
+            row.push((name.as_str(), fractions.get(i).copied().unwrap_or(0.0)));
+        }
+        row
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn crossing_and_next_multiple() {
+        assert!(crossed(99, 100, 100));
+        assert!(crossed(64, 300, 100));
+        assert!(!crossed(100, 199, 100));
+        assert!(!crossed(0, 1000, 0));
+        assert_eq!(next_multiple(250, 100), Some(300));
+        assert_eq!(next_multiple(300, 100), Some(400));
+        assert_eq!(next_multiple(5, 0), None);
+    }
+}
