@@ -6,6 +6,14 @@
 #   - `.cargo/config.toml` (git-ignored), so plain `cargo` builds and runs with no exports.
 # The venv lives in $IOB_CACHE_DIR (default ~/.cache/iob) under a name derived from the
 # pinned requirements, so a fresh clone or a CI run reuses it when the pins are unchanged.
+#
+# Options (one at a time):
+#   --print-python            print the main venv's python and exit
+#   --reference               build only the pinned-engine reference venv (idempotent):
+#                             $IOB_CACHE_DIR/venv-ref-<hash> with Meta-World 3.1.1 on its own
+#                             pinned MuJoCo 3.3.0, no torch, for the statistical comparison
+#                             (`make parity-reference`); the main venv is not touched
+#   --print-reference-python  print the reference venv's python and exit
 set -euo pipefail
 
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
@@ -22,6 +30,37 @@ stamp="$venv/.iob-complete"
 
 # `setup.sh --print-python` names the venv's python (for make targets that run Python).
 if [[ "${1:-}" == "--print-python" ]]; then echo "$venv/bin/python"; exit 0; fi
+
+# The reference venv: Meta-World 3.1.1 with its own dependencies, on the MuJoCo it pins
+# (3.3.0); the other dependencies (and `packaging`, which gymnasium.envs.mujoco imports) are
+# held at the main venv's versions so that the engine is the only difference. Python Meta-World on 3.3.0 cannot agree step by step with 3.17, so it
+# is only compared statistically (tests/parity/success_rates.py --reference-python).
+ref_pins=("mujoco==3.3.0" "$metaworld_pin")
+for pkg in gymnasium numpy scipy imageio packaging; do
+  ref_pins+=("$(grep -E "^$pkg==" "$here/requirements.txt")")
+done
+ref_hash="$( (printf '%s\n' "${ref_pins[@]}"; "$python" --version) | sha256sum | cut -c1-12)"
+ref_venv="${IOB_REFERENCE_VENV:-$cache/venv-ref-$ref_hash}"
+ref_stamp="$ref_venv/.iob-complete"
+if [[ "${1:-}" == "--print-reference-python" ]]; then echo "$ref_venv/bin/python"; exit 0; fi
+if [[ "${1:-}" == "--reference" ]]; then
+  if [[ -f "$ref_stamp" ]]; then
+    step "reference venv up to date: $ref_venv"
+  else
+    step "creating reference venv $ref_venv (${ref_pins[*]})"
+    mkdir -p "$cache"
+    rm -rf "$ref_venv"
+    "$python" -m venv "$ref_venv"
+    "$ref_venv/bin/python" -m pip install --quiet --upgrade pip
+    "$ref_venv/bin/python" -m pip install --progress-bar on "${ref_pins[@]}"
+    touch "$ref_stamp"
+  fi
+  got="$("$ref_venv/bin/python" -c 'import mujoco, metaworld.env_dict, importlib.metadata as m; print(mujoco.__version__, m.version("metaworld"))' 2>/dev/null || true)"
+  [[ "$got" == "3.3.0 3.1.1" ]] || { echo "setup: reference venv has mujoco/metaworld $got, expected 3.3.0 3.1.1" >&2; exit 1; }
+  step "reference ready: mujoco 3.3.0, metaworld 3.1.1 at $ref_venv/bin/python"
+  exit 0
+fi
+if [[ -n "${1:-}" ]]; then echo "setup: unknown option ${1}; see the header of $0" >&2; exit 2; fi
 
 if [[ -f "$stamp" ]]; then
   step "Python venv up to date: $venv"
