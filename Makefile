@@ -6,14 +6,16 @@ SHELL := /bin/bash
 CARGO ?= cargo
 IOB := target/release/iob
 
-.PHONY: setup build run test lint parity bench clean-cache help
+.PHONY: setup build run test lint parity parity-reference bench bench-env clean-cache help
 
 help:
 	@echo "make run     train IOB with a learner and 2 actors (configs/quickstart.toml)"
 	@echo "make test    format check, clippy, and the whole test suite"
 	@echo "make setup   install libtorch, MuJoCo and the Meta-World reference (idempotent)"
-	@echo "make parity  the full Meta-World parity harness (all tasks, many seeds)"
+	@echo "make parity  the full Meta-World parity harness (all tasks, many seeds) and success rates"
+	@echo "make parity-reference  success rates vs Python Meta-World on its pinned MuJoCo 3.3.0"
 	@echo "make bench   the benchmarks (env, learner, transport); they print figures"
+	@echo "make bench-env  env speed table: Rust vs Python Meta-World vs bare physics, all tasks"
 
 setup:
 	@bash deploy/setup.sh
@@ -33,10 +35,19 @@ test: lint
 
 parity: build
 	"$$(bash deploy/setup.sh --print-python)" tests/parity/parity.py --iob $(IOB) --seeds 50 --steps 200
+	"$$(bash deploy/setup.sh --print-python)" tests/parity/success_rates.py --iob $(IOB) --episodes 200
+
+parity-reference: build
+	@bash deploy/setup.sh --reference
+	"$$(bash deploy/setup.sh --print-python)" tests/parity/success_rates.py --iob $(IOB) --episodes 200 \
+		--reference-python "$$(bash deploy/setup.sh --print-reference-python)"
 
 bench: build
 	$(IOB) env bench --task push-v3 --steps 20000 --json
 	$(IOB) bench learner --json
+
+bench-env: build
+	"$$(bash deploy/setup.sh --print-python)" tests/parity/bench_env.py --iob $(IOB) --rounds 3
 
 clean-cache:
 	@echo "removing $${IOB_CACHE_DIR:-$$HOME/.cache/iob}"; rm -rf "$${IOB_CACHE_DIR:-$$HOME/.cache/iob}"
