@@ -7,10 +7,10 @@ use serde::Serialize;
 use tch::Device;
 
 use crate::error::Result;
-use crate::guidance::Precision;
+use crate::guidance::{self, Precision};
 use crate::learner::Agent;
 use crate::replay::Transition;
-use crate::rng::rng_for;
+use crate::rng::{normal, rng_for};
 use crate::sources::{RandomSource, SourcePolicy};
 
 /// The benchmark's shape and its result.
@@ -30,6 +30,47 @@ pub struct BenchReport {
     pub threads: i32,
     pub device: String,
     pub guidance_precision: Precision,
+    /// With bf16: fraction of states where bf16 scoring picks the same guidance as fp32.
+    pub guidance_agreement: Option<f64>,
+}
+
+/// Fraction of replay states (`batches` actor minibatches) at which eq. 6 scored in bf16
+/// picks the same candidate as in fp32, with the same sampled actions.
+pub fn guidance_agreement(agent: &mut Agent, batches: usize) -> f64 {
+    let (b, a) = (agent.cfg.batch_size, agent.act_dim as i64);
+    let c = agent.sources.len() as i64 + 1;
+    let m = agent.cfg.guidance_samples as i64;
+    let alpha = agent.alpha();
+    let (mut same, mut total) = (0i64, 0i64);
+    for _ in 0..batches {
+        let batch = agent.replay.sample(b, &mut agent.update_rng, agent.device);
+        let pi = tch::no_grad(|| agent.actor.forward(&batch.obs));
+        let cands = guidance::candidate_set(&batch.source_mean, &batch.source_log_std, &pi);
+        let noise = normal(&mut agent.update_rng, &[c, m, b as i64, a], agent.device);
+        let full = guidance::select(
+            &agent.critics,
+            &batch.obs,
+            &cands,
+            &noise,
+            alpha,
+            Precision::Fp32,
+        );
+        let low = guidance::select(
+            &agent.critics,
+            &batch.obs,
+            &cands,
+            &noise,
+            alpha,
+            Precision::Bf16,
+        );
+        same += full
+            .choice
+            .eq_tensor(&low.choice)
+            .sum(tch::Kind::Int64)
+            .int64_value(&[]);
+        total += b as i64;
+    }
+    same as f64 / total.max(1) as f64
 }
 
 /// Times `iters` IOB updates (after 2 warm-up updates) with guidance on, at the given size:
@@ -124,5 +165,7 @@ pub fn bench_learner(
         threads: tch::get_num_threads(),
         device: format!("{device:?}"),
         guidance_precision: precision,
+        guidance_agreement: (precision == Precision::Bf16)
+            .then(|| guidance_agreement(&mut agent, 4)),
     })
 }

@@ -54,6 +54,11 @@ pub struct Guidance {
     pub policy: TanhGaussian,
 }
 
+/// With bf16 scoring, states whose best two candidates are closer than this (relative to
+/// the best score, at least 1 in absolute terms) are rescored in fp32, so that rounding
+/// never decides a near-tie.
+pub const BF16_RESCORE_MARGIN: f64 = 0.02;
+
 /// Scores of eq. 6, `[C, B]`: `mean_m [min_k Q_θk(s, a_m) - α log π(a_m|s)]`, `a_m ~ π(·|s)`,
 /// with `noise [C, M, B, A]` standard normal. All `C · M · B` actions go through the K
 /// critics in one batched forward; the state part of the first layer is computed once.
@@ -65,28 +70,62 @@ pub fn scores(
     alpha: f64,
     precision: Precision,
 ) -> Tensor {
-    tch::no_grad(|| {
-        let (c, m, b, a) = {
-            let s = noise.size();
-            (s[0], s[1], s[2], s[3])
-        };
-        let per_sample = TanhGaussian {
-            mean: candidates.mean.unsqueeze(1),
-            log_std: candidates.log_std.unsqueeze(1),
-        };
-        let sample = per_sample.sample(noise);
-        let actions = sample.action.view([c * m, b, a]);
-        let q = match precision {
-            Precision::Fp32 => critics.forward_shared(&critics.state_part(obs), &actions),
-            Precision::Bf16 => {
-                let low = critics.to_kind(Kind::BFloat16);
-                low.forward_shared(&low.state_part(obs), &actions)
-                    .to_kind(Kind::Float)
+    tch::no_grad(|| match precision {
+        Precision::Fp32 => raw_scores(critics, obs, candidates, noise, alpha),
+        Precision::Bf16 => {
+            let low = critics.to_kind(Kind::BFloat16);
+            let mut score = raw_scores(&low, obs, candidates, noise, alpha);
+            if score.size()[0] > 1 {
+                let (top, _) = score.topk(2, 0, true, true);
+                let best = top.get(0);
+                let tolerance = best.abs().clamp_min(1.0) * BF16_RESCORE_MARGIN;
+                let close = (best - top.get(1))
+                    .lt_tensor(&tolerance)
+                    .nonzero()
+                    .squeeze_dim(-1);
+                if close.numel() > 0 {
+                    let sub = TanhGaussian {
+                        mean: candidates.mean.index_select(1, &close),
+                        log_std: candidates.log_std.index_select(1, &close),
+                    };
+                    let exact = raw_scores(
+                        critics,
+                        &obs.index_select(0, &close),
+                        &sub,
+                        &noise.index_select(2, &close),
+                        alpha,
+                    );
+                    let _ = score.index_copy_(1, &close, &exact);
+                }
             }
-        };
-        let q_min = q.amin(0, false).view([c, m, b]);
-        (q_min - sample.log_prob * alpha).mean_dim(1, false, Kind::Float)
+            score
+        }
     })
+}
+
+/// eq. 6 scores with the critics' own precision (the Q values are compared in f32).
+fn raw_scores(
+    critics: &Ensemble,
+    obs: &Tensor,
+    candidates: &TanhGaussian,
+    noise: &Tensor,
+    alpha: f64,
+) -> Tensor {
+    let (c, m, b, a) = {
+        let s = noise.size();
+        (s[0], s[1], s[2], s[3])
+    };
+    let per_sample = TanhGaussian {
+        mean: candidates.mean.unsqueeze(1),
+        log_std: candidates.log_std.unsqueeze(1),
+    };
+    let sample = per_sample.sample(noise);
+    let actions = sample.action.view([c * m, b, a]);
+    let q = critics
+        .forward_shared(&critics.state_part(obs), &actions)
+        .to_kind(Kind::Float);
+    let q_min = q.amin(0, false).view([c, m, b]);
+    (q_min - sample.log_prob * alpha).mean_dim(1, false, Kind::Float)
 }
 
 /// π_g(·|s) = argmax over the candidates of the eq. 6 scores.

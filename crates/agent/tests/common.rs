@@ -18,9 +18,13 @@ pub fn small_cfg(algorithm: Algorithm) -> AgentConfig {
         guidance_start: 0,
         random_steps: 500,
         replay_capacity: 50_000,
-        // Faster than the paper's 3e-4 / 1.0 so that small nets learn in a few thousand steps.
+        // Faster than the paper's 3e-4 / 1.0 / one update per step, so that small nets learn
+        // in about a thousand environment steps; log-std in [-5, 2] starts the policy at
+        // std e^-1.5 rather than e^-9.
         learning_rate: 1e-3,
         init_alpha: 0.1,
+        updates_per_step: 4.0,
+        log_std_min: -5.0,
         ..AgentConfig::default()
     }
 }

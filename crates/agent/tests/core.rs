@@ -331,3 +331,35 @@ fn truncation_bootstraps_and_termination_does_not() {
     assert!((build(true).target_mean + 1.0).abs() < 1e-6);
     assert!((build(false).target_mean + 1.0).abs() > 1e-3);
 }
+
+#[test]
+fn bf16_guidance_scoring_picks_the_fp32_guidance_on_99_percent_of_states() {
+    let mut cfg = small_cfg(Algorithm::Iob);
+    // Three sources (the oracle and two random ones), as in the paper's source sets.
+    cfg.batch_size = 256;
+    let sources: Vec<Box<dyn SourcePolicy>> = vec![
+        common::oracle_source(),
+        Box::new(iob_agent::RandomSource::new(4, 2)),
+        Box::new(
+            iob_agent::ScriptedSource::new(
+                "away",
+                4,
+                2,
+                0.5,
+                0.9,
+                Box::new(|o: &[f64]| common::oracle(o).iter().map(|x| -x).collect()),
+            )
+            .unwrap(),
+        ),
+    ];
+    tch::set_num_threads(1);
+    let mut a = Agent::new(&cfg, 4, 2, sources, Device::Cpu, 11).unwrap();
+    fill(&mut a, 1500, 11);
+    updates(&mut a, 300);
+    let agreement = iob_agent::bench::guidance_agreement(&mut a, 8);
+    assert!(
+        agreement >= 0.99,
+        "bf16 guidance agrees with fp32 on only {:.2}% of states",
+        100.0 * agreement
+    );
+}

@@ -1,0 +1,92 @@
+//! `iob bench ...`: benchmarks that print figures.
+
+use anyhow::{Context, Result};
+use clap::Subcommand;
+
+#[derive(Subcommand)]
+pub enum BenchCommand {
+    /// Time full IOB learner updates (critics, targets, guidance, actor, alpha) on random data
+    Learner {
+        /// Minibatch size (Table 1: 1280)
+        #[arg(long, default_value_t = 1280)]
+        batch: usize,
+        /// Width of the 3 hidden layers of actor and critics (Table 1: 400)
+        #[arg(long, default_value_t = 400)]
+        hidden: usize,
+        /// Ensemble size K
+        #[arg(long, default_value_t = 4)]
+        critics: usize,
+        /// Number of source policies n
+        #[arg(long, default_value_t = 3)]
+        sources: usize,
+        /// Actions sampled per candidate for eq. 6 (M)
+        #[arg(long, default_value_t = 5)]
+        samples: usize,
+        /// Timed updates (after 2 warm-up updates); the median is reported
+        #[arg(long, default_value_t = 10)]
+        iters: usize,
+        /// `cpu`, `cuda` or `cuda:N`
+        #[arg(long, default_value = "cpu")]
+        device: String,
+        /// Intra-op threads (0: one per core)
+        #[arg(long, default_value_t = 0)]
+        threads: usize,
+        /// Arithmetic of the no-grad guidance scoring: fp32 or bf16
+        #[arg(long, default_value = "fp32")]
+        guidance_precision: iob_agent::Precision,
+        /// Print one JSON line
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+pub fn run(cmd: BenchCommand) -> Result<()> {
+    match cmd {
+        BenchCommand::Learner {
+            batch,
+            hidden,
+            critics,
+            sources,
+            samples,
+            iters,
+            device,
+            threads,
+            guidance_precision,
+            json,
+        } => {
+            let device = iob_agent::parse_device(&device)?;
+            iob_agent::set_threads(threads);
+            let report = iob_agent::bench_learner(
+                batch,
+                hidden,
+                critics,
+                sources,
+                samples,
+                device,
+                iters,
+                guidance_precision,
+            )
+            .context("running the learner benchmark")?;
+            if json {
+                println!("{}", serde_json::to_string(&report)?);
+            } else {
+                println!(
+                    "learner: {:.2} updates/s (median {:.1} ms, min {:.1}, max {:.1}) at batch {batch}, hidden {hidden}, \
+                     K {critics}, sources {sources}, samples {samples}, {} threads, {}, guidance {:?}{}",
+                    report.updates_per_sec,
+                    report.median_ms,
+                    report.min_ms,
+                    report.max_ms,
+                    report.threads,
+                    report.device,
+                    report.guidance_precision,
+                    report
+                        .guidance_agreement
+                        .map(|a| format!(" (agrees with fp32 on {:.2}% of states)", 100.0 * a))
+                        .unwrap_or_default()
+                );
+            }
+            Ok(())
+        }
+    }
+}
