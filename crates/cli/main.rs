@@ -4,6 +4,7 @@
 use anyhow::Result;
 use clap::{Parser, Subcommand};
 
+mod bench_cmd;
 mod actor_cmd;
 mod env_cmd;
 mod launch_cmd;
@@ -27,6 +28,9 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Benchmarks that print figures
+    #[command(subcommand)]
+    Bench(bench_cmd::BenchCommand),
     /// Meta-World environments: list, replay, rollout, bench
     #[command(subcommand)]
     Env(env_cmd::EnvCommand),
@@ -65,6 +69,7 @@ fn main() -> std::process::ExitCode {
 
 fn run(command: Command) -> Result<()> {
     match command {
+        Command::Bench(cmd) => bench_cmd::run(cmd),
         Command::Env(cmd) => env_cmd::run(cmd),
         Command::Train(args) => train_cmd::run(args),
         Command::Learner(args) => learner_cmd::run(args),
