@@ -126,6 +126,8 @@ pub fn bench_transport(config: &BenchConfig) -> Result<BenchReport, TransportErr
     let total = (actors * per_actor) as u64;
     let warmup = (actors * config.warmup_batches) as u64;
 
+    // Stopped gracefully at the end (gRPC only).
+    let mut grpc_server: Option<GrpcLearnerServer> = None;
     let (mut receiver, make_sender): (Box<dyn TransitionReceiver>, SenderFactory) = match config
         .transport
     {
@@ -148,10 +150,8 @@ pub fn bench_transport(config: &BenchConfig) -> Result<BenchReport, TransportErr
             let endpoints = GrpcLearnerServer::serve_blocking(server_config, Arc::new(AcceptAll))?;
             let addr = endpoints.server.local_addr();
             let shape = config.shape;
-            // The server lives as long as the factory (and so the senders) do.
-            let server = Arc::new(std::sync::Mutex::new(Some(endpoints.server)));
+            grpc_server = Some(endpoints.server);
             let factory: SenderFactory = Arc::new(move |id: &str| {
-                let _keep = &server;
                 let client = GrpcActorClient::connect(
                     GrpcClientConfig::new(format!("http://{addr}")),
                     ActorInfo {
@@ -214,6 +214,9 @@ pub fn bench_transport(config: &BenchConfig) -> Result<BenchReport, TransportErr
     for t in threads {
         t.join()
             .map_err(|_| TransportError::Closed("a bench actor thread panicked".into()))??;
+    }
+    if let Some(server) = grpc_server {
+        server.shutdown_blocking()?;
     }
     if received < total {
         return Err(TransportError::Closed(format!(
