@@ -38,10 +38,13 @@ pub enum BenchCommand {
         #[arg(long)]
         json: bool,
     },
+    /// Raw transition throughput of the iceoryx2 and gRPC transports (no environments)
+    Transport(crate::bench_transport::TransportBenchArgs),
 }
 
 pub fn run(cmd: BenchCommand) -> Result<()> {
     match cmd {
+        BenchCommand::Transport(args) => crate::bench_transport::run_transport(args),
         BenchCommand::Learner {
             batch,
             hidden,

@@ -5,6 +5,7 @@ use anyhow::Result;
 use clap::{Parser, Subcommand};
 
 mod bench_cmd;
+mod bench_transport;
 mod actor_cmd;
 mod env_cmd;
 mod launch_cmd;
@@ -16,6 +17,7 @@ mod train_cmd;
 #[derive(Parser)]
 #[command(
     name = "iob",
+    bin_name = "iob",
     version,
     about = "Multi-policy reuse (IOB) on Meta-World, as a distributed actor-learner system"
 )]
