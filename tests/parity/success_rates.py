@@ -248,7 +248,7 @@ def print_table(report: dict) -> None:
         head += f"{'ref-py':>8}{'p':>7}"
     head += f"{'ret rust':>10}{'ret py':>9}"
     if has_ref:
-        head += f"{'ret ref':>9}{'std py':>8}{'std ref':>8}{'KS D':>7}{'KS p':>7}{'pair≠':>6}"
+        head += f"{'ret ref':>9}{'std py':>8}{'std ref':>8}{'KS D':>7}{'KS p':>7}{'pair!=':>7}"
     print(head + f"{'':>6}")
     for task, t in tasks.items():
         r, p, d = t["rust"], t["python"], t["rust_minus_python"]
@@ -263,7 +263,7 @@ def print_table(report: dict) -> None:
         if has_ref:
             q, e = t["reference"], t["reference_minus_python"]
             line += (f"{q['mean_return']:>9.1f}{p['std_return']:>8.1f}{q['std_return']:>8.1f}"
-                     f"{e['ks_return']:>7.3f}{e['ks_p_value']:>7.2f}{e['paired_success_disagreements']:>6d}")
+                     f"{e['ks_return']:>7.3f}{e['ks_p_value']:>7.2f}{e['paired_success_disagreements']:>7d}")
         line += f"{'ok' if t['pass'] else 'FAIL':>6}"
         print(line)
     print(f"pass: |rust - py3.17| success rate <= {report['tolerance']:g} on every task. "
@@ -271,7 +271,7 @@ def print_table(report: dict) -> None:
           "sampling noise unless p is small).")
     if has_ref:
         print("py3.3.0: Meta-World 3.1.1 on its pinned MuJoCo 3.3.0, unpatched, same goals as "
-              "py3.17 (pair≠: episodes whose success differs); KS: two-sample KS on per-episode "
+              "py3.17 (pair!=: episodes whose success differs); KS: two-sample KS on per-episode "
               "returns, py3.17 vs py3.3.0. Informational: never fails.")
 
 
