@@ -31,19 +31,23 @@ stamp="$venv/.iob-complete"
 # `setup.sh --print-python` names the venv's python (for make targets that run Python).
 if [[ "${1:-}" == "--print-python" ]]; then echo "$venv/bin/python"; exit 0; fi
 
-# The reference venv: Meta-World 3.1.1 with its own dependencies, on the MuJoCo it pins
-# (3.3.0); the other dependencies (and `packaging`, which gymnasium.envs.mujoco imports) are
-# held at the main venv's versions so that the engine is the only difference. Python Meta-World on 3.3.0 cannot agree step by step with 3.17, so it
-# is only compared statistically (tests/parity/success_rates.py --reference-python).
-ref_pins=("mujoco==3.3.0" "$metaworld_pin")
-for pkg in gymnasium numpy scipy imageio packaging; do
-  ref_pins+=("$(grep -E "^$pkg==" "$here/requirements.txt")")
-done
-ref_hash="$( (printf '%s\n' "${ref_pins[@]}"; "$python" --version) | sha256sum | cut -c1-12)"
-ref_venv="${IOB_REFERENCE_VENV:-$cache/venv-ref-$ref_hash}"
-ref_stamp="$ref_venv/.iob-complete"
-if [[ "${1:-}" == "--print-reference-python" ]]; then echo "$ref_venv/bin/python"; exit 0; fi
-if [[ "${1:-}" == "--reference" ]]; then
+# The reference venv (`--reference`, `--print-reference-python`): Meta-World 3.1.1 with its
+# own dependencies, on the MuJoCo it pins (3.3.0), no torch. The other dependencies (and
+# `packaging`, which gymnasium.envs.mujoco imports) are held at the main venv's versions so
+# that the engine is the only difference. Python Meta-World on 3.3.0 cannot agree step by
+# step with 3.17, so it is only compared statistically (tests/parity/success_rates.py
+# --reference-python, `make parity-reference`).
+if [[ "${1:-}" == "--reference" || "${1:-}" == "--print-reference-python" ]]; then
+  ref_pins=("mujoco==3.3.0" "$metaworld_pin")
+  for pkg in gymnasium numpy scipy imageio packaging; do
+    pin="$(grep -E "^$pkg==" "$here/requirements.txt" || true)"
+    [[ -n "$pin" ]] || { echo "setup: no $pkg== pin in $here/requirements.txt" >&2; exit 1; }
+    ref_pins+=("$pin")
+  done
+  ref_hash="$( (printf '%s\n' "${ref_pins[@]}"; "$python" --version) | sha256sum | cut -c1-12)"
+  ref_venv="${IOB_REFERENCE_VENV:-$cache/venv-ref-$ref_hash}"
+  ref_stamp="$ref_venv/.iob-complete"
+  if [[ "$1" == "--print-reference-python" ]]; then echo "$ref_venv/bin/python"; exit 0; fi
   if [[ -f "$ref_stamp" ]]; then
     step "reference venv up to date: $ref_venv"
   else
@@ -56,7 +60,7 @@ if [[ "${1:-}" == "--reference" ]]; then
     touch "$ref_stamp"
   fi
   got="$("$ref_venv/bin/python" -c 'import mujoco, metaworld.env_dict, importlib.metadata as m; print(mujoco.__version__, m.version("metaworld"))' 2>/dev/null || true)"
-  [[ "$got" == "3.3.0 3.1.1" ]] || { echo "setup: reference venv has mujoco/metaworld $got, expected 3.3.0 3.1.1" >&2; exit 1; }
+  [[ "$got" == "3.3.0 3.1.1" ]] || { echo "setup: reference venv has mujoco/metaworld '$got', expected 3.3.0 3.1.1" >&2; exit 1; }
   step "reference ready: mujoco 3.3.0, metaworld 3.1.1 at $ref_venv/bin/python"
   exit 0
 fi
