@@ -4,9 +4,9 @@
 use anyhow::Result;
 use clap::{Parser, Subcommand};
 
+mod actor_cmd;
 mod bench_cmd;
 mod bench_transport;
-mod actor_cmd;
 mod env_cmd;
 mod launch_cmd;
 mod learner_cmd;
