@@ -11,6 +11,9 @@ use tch::{Device, Kind, Tensor};
 
 use crate::rng::uniform;
 
+/// One member's initial `(w_state, w_action, b_first, layers)` before stacking.
+type Member = (Tensor, Tensor, Tensor, Vec<(Tensor, Tensor)>);
+
 #[derive(Debug)]
 pub struct Ensemble {
     pub members: usize,
@@ -56,7 +59,7 @@ impl Ensemble {
                 .collect();
             per_member.push((ws, wa, b, rest));
         }
-        let stack = |f: &dyn Fn(&(Tensor, Tensor, Tensor, Vec<(Tensor, Tensor)>)) -> &Tensor| {
+        let stack = |f: &dyn Fn(&Member) -> &Tensor| {
             Tensor::stack(&per_member.iter().map(f).collect::<Vec<_>>(), 0).set_requires_grad(true)
         };
         let w_state = stack(&|m| &m.0);
@@ -189,6 +192,47 @@ impl Ensemble {
         let _ = h.g_add_(&state_part.unsqueeze(1));
         let h = h.relu_().view([k, g * b, h1]);
         self.tail(h).view([k, g, b])
+    }
+}
+
+impl Ensemble {
+    /// `min_k Q_θk` for `G` actions at each of `B` states, without gradients: the same
+    /// arithmetic as [`Ensemble::forward_shared`] followed by the min over members (eq. 8),
+    /// run in chunks of about `rows` state-action pairs so that the activations stay in
+    /// cache instead of streaming hundreds of megabytes through memory. Returns `[G, B]` f32.
+    pub fn min_q_chunked(&self, state_part: &Tensor, act: &Tensor, rows: i64) -> Tensor {
+        tch::no_grad(|| {
+            let (g, b) = (act.size()[0], act.size()[1]);
+            let out = Tensor::empty([g, b], (Kind::Float, act.device()));
+            let rows = rows.max(1);
+            if b >= rows {
+                for gi in 0..g {
+                    let mut b0 = 0;
+                    while b0 < b {
+                        let bn = rows.min(b - b0);
+                        let q = self.forward_shared(
+                            &state_part.narrow(1, b0, bn),
+                            &act.narrow(0, gi, 1).narrow(1, b0, bn),
+                        );
+                        out.narrow(0, gi, 1)
+                            .narrow(1, b0, bn)
+                            .copy_(&q.amin(0, false).to_kind(Kind::Float));
+                        b0 += bn;
+                    }
+                }
+            } else {
+                let per = (rows / b).max(1);
+                let mut g0 = 0;
+                while g0 < g {
+                    let gn = per.min(g - g0);
+                    let q = self.forward_shared(state_part, &act.narrow(0, g0, gn));
+                    out.narrow(0, g0, gn)
+                        .copy_(&q.amin(0, false).to_kind(Kind::Float));
+                    g0 += gn;
+                }
+            }
+            out
+        })
     }
 }
 

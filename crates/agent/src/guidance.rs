@@ -54,6 +54,10 @@ pub struct Guidance {
     pub policy: TanhGaussian,
 }
 
+/// State-action pairs per chunk of the no-grad critic forward (activations of
+/// `K x CHUNK_ROWS x H` floats stay in cache).
+pub const CHUNK_ROWS: i64 = 1280;
+
 /// With bf16 scoring, states whose best two candidates are closer than this (relative to
 /// the best score, at least 1 in absolute terms) are rescored in fp32, so that rounding
 /// never decides a near-tie.
@@ -121,10 +125,9 @@ fn raw_scores(
     };
     let sample = per_sample.sample(noise);
     let actions = sample.action.view([c * m, b, a]);
-    let q = critics
-        .forward_shared(&critics.state_part(obs), &actions)
-        .to_kind(Kind::Float);
-    let q_min = q.amin(0, false).view([c, m, b]);
+    let q_min = critics
+        .min_q_chunked(&critics.state_part(obs), &actions, CHUNK_ROWS)
+        .view([c, m, b]);
     (q_min - sample.log_prob * alpha).mean_dim(1, false, Kind::Float)
 }
 

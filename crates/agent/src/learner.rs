@@ -293,11 +293,13 @@ impl Agent {
         // Truncated transitions are not terminal and bootstrap.
         let target = tch::no_grad(|| {
             let next = self.actor.forward(&cb.next_obs).sample(&next_noise);
-            let q_next = self.targets.forward_shared(
-                &self.targets.state_part(&cb.next_obs),
+            let state_part = self.targets.state_part(&cb.next_obs);
+            let q_next = self.targets.min_q_chunked(
+                &state_part,
                 &next.action.unsqueeze(0),
+                guidance::CHUNK_ROWS,
             );
-            let v_next = q_next.amin(0, false).view([-1]) - next.log_prob * alpha;
+            let v_next = q_next.view([-1]) - next.log_prob * alpha;
             let not_done = cb.terminated.ones_like() - &cb.terminated;
             (&cb.reward + not_done * v_next * gamma).view([k, b])
         });
@@ -349,7 +351,7 @@ impl Agent {
             // eq. 7: L_actor + β E_s[KL(π_tar(·|s) || π_g(·|s))].
             let kl = pi.kl(&g.policy).mean(Kind::Float);
             kl_value = Some(kl.double_value(&[]));
-            actor_loss = actor_loss + kl * self.cfg.beta;
+            actor_loss += kl * self.cfg.beta;
         }
         // Line 18.
         let actor_grads = Tensor::run_backward(&[&actor_loss], &self.actor.params(), false, false);

@@ -267,7 +267,7 @@ mod tests {
             action: vec![0.5],
             reward: -(i as f64),
             next_obs: vec![i as f64 + 1.0, 0.0],
-            terminated: i % 2 == 0,
+            terminated: i.is_multiple_of(2),
             truncated: false,
             source_mean: vec![i as f32, 2.0 * i as f32],
             source_log_std: vec![-1.0, -2.0],
@@ -289,7 +289,14 @@ mod tests {
         for j in 0..64 {
             assert!(obs[j] >= 2.0, "old transitions were overwritten");
             assert_eq!(rew[j], -obs[j]);
-            assert_eq!(term[j], if obs[j] as usize % 2 == 0 { 1.0 } else { 0.0 });
+            assert_eq!(
+                term[j],
+                if (obs[j] as usize).is_multiple_of(2) {
+                    1.0
+                } else {
+                    0.0
+                }
+            );
             assert_eq!(src[j], 2.0 * obs[j]);
         }
         assert_eq!(b.source_mean.size(), vec![2, 64, 1]);

@@ -111,7 +111,7 @@ pub fn run_loop<E: Environment, F: Environment>(
         }
         let t = agent.env_steps();
         report.env_steps += 1;
-        if opts.eval_every > 0 && t % opts.eval_every == 0 {
+        if opts.eval_every > 0 && t.is_multiple_of(opts.eval_every) {
             let r = evaluate(agent, eval_env, opts.eval_episodes)?;
             report.evals.push((t, r));
             if opts.stop_at_success.is_some_and(|s| r.success_rate >= s) {

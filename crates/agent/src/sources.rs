@@ -52,7 +52,7 @@ impl ScriptedSource {
         policy: ScriptedFn,
     ) -> Result<Self> {
         let name = name.into();
-        if !(sigma.is_finite() && sigma > 0.0) || !(clip > 0.0 && clip < 1.0) {
+        if !(sigma.is_finite() && sigma > 0.0 && clip > 0.0 && clip < 1.0) {
             return Err(AgentError::Source {
                 name,
                 message: format!(
@@ -252,13 +252,16 @@ pub fn build_sources(
         .collect()
 }
 
+/// Per-state rows of the sources' means and log-stds.
+pub type SourceRows = (Vec<Vec<f32>>, Vec<Vec<f32>>);
+
 /// All sources at a batch of states, as `([B][n * A], [B][n * A])` source-major rows (the
 /// layout of [`crate::Transition`]'s cached outputs).
 pub fn query_sources(
     sources: &[Box<dyn SourcePolicy>],
     obs: &[f32],
     batch: usize,
-) -> Result<(Vec<Vec<f32>>, Vec<Vec<f32>>)> {
+) -> Result<SourceRows> {
     let mut mean = vec![Vec::new(); batch];
     let mut log_std = vec![Vec::new(); batch];
     for s in sources {
