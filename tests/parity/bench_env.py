@@ -69,7 +69,7 @@ def main() -> int:
     tasks = [t for arg in tasks for t in arg.split(",") if t]
 
     load_before = os.getloadavg()
-    runs: dict[str, dict[str, list[float]]] = {t: {"rust": [], "physics": [], "python": []} for t in tasks}
+    runs: dict[str, dict[str, list[float]]] = {t: {"rust": [], "physics": [], "python": [], "load": []} for t in tasks}
     for r in range(args.rounds):
         for task in tasks:
             if args.max_load is not None:
@@ -78,6 +78,7 @@ def main() -> int:
                     time.sleep(5)
             # Alternate which side goes first from round to round.
             order = ("rust", "python") if r % 2 == 0 else ("python", "rust")
+            runs[task]["load"].append(load())
             for side in order:
                 if side == "rust":
                     b = rust_bench(args.iob, task, args.rust_steps, args.seed + r)
@@ -96,6 +97,8 @@ def main() -> int:
             "python_steps_per_sec": python,
             "rust_over_python": rust / python,
             "rust_over_physics": rust / physics,
+            # The ratio an env with no overhead beyond physics would reach over Python.
+            "physics_over_python": physics / python,
             "runs": v,
         }
     report = {
@@ -114,12 +117,14 @@ def main() -> int:
     print(f"median of {args.rounds} runs per task (Rust {args.rust_steps} steps, Python {args.python_steps} steps, "
           f"one thread each); load average before {load_before[0]:.2f}, after {load_after[0]:.2f} "
           f"on {os.cpu_count()} CPUs")
-    print(f"{'task':<20}{'rust steps/s':>13}{'physics':>10}{'python':>9}{'rust/py':>9}{'rust/phys':>10}")
+    print(f"{'task':<20}{'rust steps/s':>13}{'physics':>10}{'python':>9}{'rust/py':>9}{'rust/phys':>10}"
+          f"{'phys/py':>9}")
     for task, row in rows.items():
         print(f"{task:<20}{row['rust_steps_per_sec']:>13.0f}{row['physics_steps_per_sec']:>10.0f}"
-              f"{row['python_steps_per_sec']:>9.0f}{row['rust_over_python']:>8.1f}x{row['rust_over_physics']:>10.2f}")
+              f"{row['python_steps_per_sec']:>9.0f}{row['rust_over_python']:>8.1f}x{row['rust_over_physics']:>10.2f}"
+              f"{row['physics_over_python']:>8.1f}x")
     print(f"targets: rust/py >= {RUST_TARGET:g}x, rust/phys >= {PHYSICS_TARGET:g}. physics: bare mj_step x frame_skip "
-          "on the same model and actions, no env logic.")
+          "on the same model and actions, no env logic; phys/py: the most any port could gain over Python.")
     return 0
 
 
