@@ -11,7 +11,7 @@ mod validate;
 pub use validate::ConfigError;
 
 /// A whole run: what to train on, how, with which sources, and how it is deployed.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RunConfig {
     pub run: RunSection,
@@ -20,18 +20,6 @@ pub struct RunConfig {
     /// Source policies for transfer; empty for plain SAC.
     pub sources: Vec<SourceConfig>,
     pub distributed: DistributedConfig,
-}
-
-impl Default for RunConfig {
-    fn default() -> Self {
-        Self {
-            run: RunSection::default(),
-            env: EnvSection::default(),
-            agent: AgentConfig::default(),
-            sources: Vec::new(),
-            distributed: DistributedConfig::default(),
-        }
-    }
 }
 
 /// Run-level settings: seed, budget, evaluation and checkpoint cadence.
