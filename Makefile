@@ -24,7 +24,7 @@ build: setup
 	$(CARGO) build --release --bins
 
 run: build
-	$(IOB) train --config configs/quickstart.toml
+	$(IOB) launch --config configs/quickstart.toml
 
 lint: setup
 	$(CARGO) fmt --all --check

@@ -56,14 +56,15 @@ pub const ADDR_FILE: &str = "learner.addr";
 /// Batches the transport queues for the learner (per actor with iceoryx2, at least one
 /// per actor with gRPC) before actors wait.
 pub const QUEUED_BATCHES: usize = 2;
-/// Batches taken from the transport before the learner updates again.
+/// Batches taken from the transport before the learner updates again (at least what the
+/// transport can have queued).
 const MAX_DRAIN: usize = 8;
 /// Updates in a row before the learner looks at the transport, the clock and Ctrl-C again.
 const UPDATE_CHUNK: usize = 32;
 /// How long the learner waits for a batch when it owes no update.
 const DATA_WAIT: Duration = Duration::from_millis(20);
-/// An actor is shown as connected if it was heard from this recently (iceoryx2 has no
-/// per-actor stream to watch).
+/// An actor is shown as connected if it was heard from within this long before the learner
+/// last looked for batches (iceoryx2 has no per-actor stream to watch).
 const SEEN_RECENTLY: Duration = Duration::from_secs(5);
 /// After the run, how long the learner keeps answering (run over) before it exits.
 const END_GRACE: Duration = Duration::from_secs(5);
@@ -143,6 +144,9 @@ struct LearnerShared {
     session_id: String,
     actors: Mutex<BTreeMap<String, ActorEntry>>,
     snapshot: Mutex<v1::StatusReply>,
+    /// When the learner last looked for batches: while it is behind and does not, the
+    /// actors' silence is its own doing, not a sign that they are gone.
+    looked_at: Mutex<Instant>,
 }
 
 impl LearnerShared {
@@ -151,6 +155,7 @@ impl LearnerShared {
             session_id,
             actors: Mutex::new(BTreeMap::new()),
             snapshot: Mutex::new(v1::StatusReply::default()),
+            looked_at: Mutex::new(Instant::now()),
         }
     }
 
@@ -169,6 +174,7 @@ impl LearnerShared {
     }
 
     fn actor_table(&self, learner_version: u64) -> (Vec<v1::ActorStatus>, u32) {
+        let looked_at = *self.looked_at.lock().unwrap_or_else(|p| p.into_inner());
         let actors = self.actors();
         let now = Instant::now();
         let mut connected = 0;
@@ -176,7 +182,8 @@ impl LearnerShared {
             .iter()
             .map(|(id, a)| {
                 let since = now.duration_since(a.last_seen);
-                let is_connected = a.open_streams > 0 || since < SEEN_RECENTLY;
+                // Heard from shortly before the learner last looked for batches.
+                let is_connected = a.open_streams > 0 || a.last_seen + SEEN_RECENTLY >= looked_at;
                 connected += u32::from(is_connected);
                 v1::ActorStatus {
                     actor_id: id.clone(),
@@ -517,6 +524,18 @@ impl Learner {
         })
     }
 
+    /// Whether the rate limiter allows an update and replay can serve one (a learner
+    /// resumed without its replay refills it first).
+    fn may_update(&self) -> bool {
+        self.counters.limiter.can_update() && self.agent.ready_to_update()
+    }
+
+    /// Whether the rate limiter lets `n` more env steps in; always while replay cannot
+    /// serve an update yet, or a learner resumed behind its ratio would wait forever.
+    fn may_insert(&self, n: usize) -> bool {
+        !self.agent.ready_to_update() || self.counters.limiter.can_insert(n)
+    }
+
     /// The next validated batch, waiting up to `wait`.
     fn recv(&mut self, wait: Duration) -> Result<Option<TransitionBatch>> {
         self.transitions
@@ -618,6 +637,7 @@ impl Learner {
         let cfg = self.config.clone();
         let total = cfg.run.total_env_steps;
         let batch_hint = cfg.distributed.batch_transitions;
+        let drain_cap = MAX_DRAIN.max(QUEUED_BATCHES * cfg.distributed.actors + 1);
         let progress = progress_bar(options.progress, total, self.counters.env_steps);
         let mut logs = Logs {
             updates: CsvLog::open(self.run.metrics_path("updates"))?,
@@ -654,17 +674,23 @@ impl Learner {
                 );
                 break;
             }
-            let limiter = &self.counters.limiter;
-            if self.counters.env_steps >= total && !limiter.can_update() {
+            if self.counters.env_steps >= total && !self.may_update() {
                 break;
             }
-            // Drain (unless the learner is too far behind: then the actors wait).
+            // Drain (unless the learner is too far behind: then the actors wait). Once
+            // draining, take everything queued: iceoryx2 hands out one publisher's samples
+            // before the next one's, so stopping early would starve the other actors.
             let mut drained = 0;
-            while drained < MAX_DRAIN
-                && self.counters.env_steps < total
-                && self.counters.limiter.can_insert(batch_hint)
-            {
-                let wait = if drained == 0 && !self.counters.limiter.can_update() {
+            let draining = self.counters.env_steps < total && self.may_insert(batch_hint);
+            if draining {
+                *self
+                    .shared
+                    .looked_at
+                    .lock()
+                    .unwrap_or_else(|p| p.into_inner()) = Instant::now();
+            }
+            while draining && drained < drain_cap && self.counters.env_steps < total {
+                let wait = if drained == 0 && !self.may_update() {
                     DATA_WAIT
                 } else {
                     Duration::ZERO
@@ -677,7 +703,7 @@ impl Learner {
             }
             // Update, as far as the data allows.
             let mut n = 0;
-            while n < UPDATE_CHUNK && self.counters.limiter.can_update() {
+            while n < UPDATE_CHUNK && self.may_update() {
                 let m = self.agent.update(self.agent.env_steps())?;
                 if !m.guidance_fractions.is_empty() {
                     self.guidance.clone_from(&m.guidance_fractions);
@@ -685,7 +711,11 @@ impl Learner {
                 logs.window.add(&m);
                 self.counters.limiter.updated();
                 n += 1;
-                if self.agent.updates() % cfg.distributed.weights_every == 0 {
+                if self
+                    .agent
+                    .updates()
+                    .is_multiple_of(cfg.distributed.weights_every)
+                {
                     self.broadcast()?;
                 }
             }

@@ -8,6 +8,8 @@
 //!   single-process algorithm does.
 //! * Learner behind by more than `tolerance` env steps: it stops draining the transport,
 //!   whose bounded buffers then block the actors (backpressure), until it has caught up.
+//!   (The learner checks before it drains and then takes what the transport has queued,
+//!   a few batches per actor, so the lag can exceed the tolerance by that much.)
 //!
 //! Only steps inserted while the agent is ready to update count (the trainer gives no
 //! update credit during the random-action phase or before replay holds a batch either).

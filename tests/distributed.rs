@@ -1,0 +1,452 @@
+//! The distributed runtime through the real `iob` binary, on the point task with tiny
+//! networks: `iob launch` over both transports (status while it runs, the run folder
+//! after), an actor killed mid-run, and a learner stopped and resumed from its checkpoint
+//! while its actor waits. Every wait is bounded; processes are killed on failure.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use serde_json::Value;
+
+const BATCH: u64 = 50;
+
+fn iob() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_iob"))
+}
+
+/// A tiny IOB run on the point task; the learner listens on any free port.
+fn config(name: &str, transport: &str, total: u64, extra: &str) -> String {
+    format!(
+        r#"
+[run]
+name = "{name}"
+total_env_steps = {total}
+eval_every = 500
+eval_episodes = 3
+checkpoint_every = 400
+log_every = 200
+threads = 1
+[env]
+task = "point-reach"
+envs_per_actor = 2
+[agent]
+algorithm = "iob"
+actor_hidden = [16, 16]
+critic_hidden = [16, 16]
+critics = 2
+batch_size = 32
+random_steps = 200
+guidance_start = 300
+replay_capacity = 20000
+[[sources]]
+kind = "scripted"
+task = "point-reach"
+sigma = 0.3
+[distributed]
+transport = "{transport}"
+listen = "127.0.0.1:0"
+batch_transitions = {BATCH}
+weights_every = 25
+rate_tolerance = 200
+{extra}
+"#
+    )
+}
+
+/// Kills the process on drop, so a failed assertion leaves nothing running.
+struct Guard(Option<Child>);
+
+impl Guard {
+    fn child(&mut self) -> &mut Child {
+        self.0.as_mut().expect("process present")
+    }
+
+    /// Waits for the process to exit by itself, up to `limit`.
+    fn wait(&mut self, limit: Duration) -> std::process::ExitStatus {
+        let start = Instant::now();
+        loop {
+            if let Some(status) = self.child().try_wait().unwrap() {
+                self.0 = None;
+                return status;
+            }
+            assert!(
+                start.elapsed() < limit,
+                "process did not exit within {limit:?}"
+            );
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    }
+
+    fn signal(&mut self, signal: &str) {
+        let pid = self.child().id().to_string();
+        assert!(
+            Command::new("kill")
+                .args([signal, &pid])
+                .status()
+                .unwrap()
+                .success()
+        );
+    }
+}
+
+impl Drop for Guard {
+    fn drop(&mut self) {
+        if let Some(child) = self.0.as_mut() {
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+    }
+}
+
+fn spawn(cmd: &mut Command, log: &Path) -> Guard {
+    let out = std::fs::File::create(log).unwrap();
+    let err = out.try_clone().unwrap();
+    Guard(Some(
+        cmd.stdin(Stdio::null())
+            .stdout(out)
+            .stderr(err)
+            .spawn()
+            .unwrap(),
+    ))
+}
+
+fn wait_for_file(path: &Path, limit: Duration) -> String {
+    let start = Instant::now();
+    loop {
+        if let Ok(text) = std::fs::read_to_string(path) {
+            return text.trim().to_owned();
+        }
+        assert!(
+            start.elapsed() < limit,
+            "{} did not appear within {limit:?}",
+            path.display()
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// `iob status --json`, or `None` while the learner does not answer.
+fn status(addr: &str) -> Option<Value> {
+    let out = iob()
+        .args(["status", "--addr", addr, "--json"])
+        .output()
+        .unwrap();
+    out.status
+        .success()
+        .then(|| serde_json::from_slice(&out.stdout).expect("status --json prints one JSON object"))
+}
+
+fn wait_for_status(addr: &str, limit: Duration, what: &str, ok: impl Fn(&Value) -> bool) -> Value {
+    let start = Instant::now();
+    loop {
+        if let Some(s) = status(addr)
+            && ok(&s)
+        {
+            return s;
+        }
+        assert!(
+            start.elapsed() < limit,
+            "status never showed {what} within {limit:?}"
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    }
+}
+
+fn steps(s: &Value) -> u64 {
+    s["env_steps"].as_u64().unwrap()
+}
+
+fn read_json(path: &Path) -> Value {
+    serde_json::from_slice(
+        &std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display())),
+    )
+    .unwrap()
+}
+
+fn setup(
+    name: &str,
+    transport: &str,
+    total: u64,
+    extra: &str,
+) -> (tempfile::TempDir, PathBuf, PathBuf) {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("run.toml");
+    std::fs::write(&cfg, config(name, transport, total, extra)).unwrap();
+    let run = dir.path().join("run");
+    (dir, cfg, run)
+}
+
+fn launch_runs_to_completion(transport: &str) {
+    let total = 1000;
+    let (dir, cfg, run) = setup(&format!("launch-{transport}"), transport, total, "");
+    let mut launch = spawn(
+        iob()
+            .args([
+                "launch",
+                "--actors",
+                "2",
+                "--status-every",
+                "1",
+                "--json",
+                "--config",
+            ])
+            .arg(&cfg)
+            .arg("--out")
+            .arg(&run),
+        &dir.path().join("launch.out"),
+    );
+    let addr = wait_for_file(&run.join("learner.addr"), Duration::from_secs(60));
+    let first = wait_for_status(&addr, Duration::from_secs(60), "env steps", |s| {
+        steps(s) > 0
+    });
+    for key in [
+        "env_steps",
+        "updates",
+        "actors_connected",
+        "replay_size",
+        "weights_version",
+        "last_eval_success",
+        "updates_per_env_step",
+        "actors",
+        "episodes",
+        "guidance_fractions",
+        "transitions_per_sec",
+        "updates_per_sec",
+        "rejected_batches",
+    ] {
+        assert!(
+            first.get(key).is_some(),
+            "status --json lacks {key}: {first}"
+        );
+    }
+    let later = wait_for_status(&addr, Duration::from_secs(60), "env steps growing", |s| {
+        steps(s) > steps(&first) && s["actors_connected"].as_u64() == Some(2)
+    });
+    assert!(later["weights_version"].as_u64().unwrap() >= 1, "{later}");
+    let status = launch.wait(Duration::from_secs(150));
+    let out = std::fs::read_to_string(dir.path().join("launch.out")).unwrap();
+    assert!(status.success(), "iob launch failed:\n{out}");
+    assert!(
+        out.contains(&format!("/{total} | updates")),
+        "no progress lines in:\n{out}"
+    );
+
+    let summary = read_json(&run.join("summary.json"));
+    assert!(summary["env_steps"].as_u64().unwrap() >= total, "{summary}");
+    assert_eq!(summary["interrupted"], false);
+    assert_eq!(summary["transport"], transport);
+    assert!(summary["final_success_rate"].is_number(), "{summary}");
+    // Ratio 1 within a batch or two of rounding: the learner does the owed updates at the end.
+    let ratio = summary["updates_per_env_step"].as_f64().unwrap();
+    assert!((ratio - 1.0).abs() < 0.01, "updates per env step {ratio}");
+    for file in [
+        "updates.csv",
+        "eval.csv",
+        "episodes.csv",
+        "actor.safetensors",
+        "checkpoints/latest.safetensors",
+    ] {
+        assert!(run.join(file).is_file(), "{file} missing");
+    }
+    let counters = read_json(&run.join("checkpoints/learner.json"));
+    assert_eq!(counters["env_steps"], summary["env_steps"]);
+    assert_eq!(counters["updates"], summary["updates"]);
+    for log in ["learner", "actor-0", "actor-1"] {
+        let text = std::fs::read_to_string(run.join(format!("logs/{log}.log"))).unwrap();
+        assert!(!text.contains("ERROR"), "{log}.log has errors:\n{text}");
+    }
+}
+
+#[test]
+fn launch_over_iceoryx2_runs_to_completion_and_answers_status() {
+    launch_runs_to_completion("iceoryx2");
+}
+
+#[test]
+fn launch_over_grpc_runs_to_completion_and_answers_status() {
+    launch_runs_to_completion("grpc");
+}
+
+#[test]
+fn a_killed_actor_is_restarted_and_replay_only_holds_whole_batches() {
+    let total = 1400;
+    let (dir, cfg, run) = setup("kill", "iceoryx2", total, "");
+    let mut launch = spawn(
+        iob()
+            .args([
+                "launch",
+                "--actors",
+                "2",
+                "--status-every",
+                "0",
+                "--json",
+                "--config",
+            ])
+            .arg(&cfg)
+            .arg("--out")
+            .arg(&run),
+        &dir.path().join("launch.out"),
+    );
+    let addr = wait_for_file(&run.join("learner.addr"), Duration::from_secs(60));
+    let before = wait_for_status(&addr, Duration::from_secs(60), "400 env steps", |s| {
+        steps(s) >= 400
+    });
+    let processes = read_json(&run.join("processes.json"));
+    let victim = processes["actors"]["actor-0"].as_u64().unwrap().to_string();
+    assert!(
+        Command::new("kill")
+            .args(["-9", &victim])
+            .status()
+            .unwrap()
+            .success()
+    );
+
+    // The learner goes on, and the launcher brings actor-0 back.
+    let mut sizes = Vec::new();
+    let start = Instant::now();
+    loop {
+        if let Some(s) = status(&addr) {
+            sizes.push((s["replay_size"].as_u64().unwrap(), steps(&s)));
+        }
+        let restarted = read_json(&run.join("processes.json"))["actors"]["actor-0"].as_u64();
+        if restarted.is_some_and(|pid| pid.to_string() != victim) {
+            break;
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(60),
+            "actor-0 was not restarted"
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    let status = launch.wait(Duration::from_secs(150));
+    let out = std::fs::read_to_string(dir.path().join("launch.out")).unwrap();
+    assert!(status.success(), "iob launch failed:\n{out}");
+    let report: Value = serde_json::from_str(out.lines().last().unwrap()).unwrap();
+    assert!(report["actor_restarts"].as_u64().unwrap() >= 1, "{report}");
+    let summary = &report["summary"];
+    assert!(summary["env_steps"].as_u64().unwrap() >= total);
+    assert!(summary["env_steps"].as_u64().unwrap() > steps(&before));
+    assert!(
+        summary["rejected_batches"].as_object().unwrap().is_empty(),
+        "{summary}"
+    );
+    // Every batch holds BATCH transitions: a replay that ever held a partial one would
+    // show a size (or step count) off the multiple.
+    sizes.push((
+        summary["env_steps"].as_u64().unwrap(),
+        summary["env_steps"].as_u64().unwrap(),
+    ));
+    for (size, steps) in &sizes {
+        assert_eq!(
+            size % BATCH,
+            0,
+            "replay size {size} is not a whole number of batches"
+        );
+        assert_eq!(
+            steps % BATCH,
+            0,
+            "env steps {steps} are not a whole number of batches"
+        );
+    }
+    // The restarted actor ran: its log has two registrations.
+    let log = std::fs::read_to_string(run.join("logs/actor-0.log")).unwrap();
+    assert!(log.matches("registered").count() >= 2, "{log}");
+}
+
+#[test]
+fn a_stopped_learner_resumes_from_its_checkpoint_and_the_actor_reconnects() {
+    let total = 1600;
+    let (dir, cfg, run) = setup("resume", "grpc", total, "");
+    let mut learner = spawn(
+        iob()
+            .args(["learner", "--listen", "127.0.0.1:0", "--config"])
+            .arg(&cfg)
+            .arg("--out")
+            .arg(&run),
+        &dir.path().join("learner1.log"),
+    );
+    let addr = wait_for_file(&run.join("learner.addr"), Duration::from_secs(60));
+    let mut actor = spawn(
+        iob()
+            .args([
+                "actor",
+                "--id",
+                "a0",
+                "--give-up-after",
+                "60",
+                "--learner",
+                &addr,
+                "--config",
+            ])
+            .arg(&cfg),
+        &dir.path().join("actor.log"),
+    );
+    let first = wait_for_status(&addr, Duration::from_secs(60), "500 env steps", |s| {
+        steps(s) >= 500
+    });
+
+    // SIGTERM: the learner stops with a final checkpoint of its counters.
+    learner.signal("-TERM");
+    assert!(learner.wait(Duration::from_secs(60)).success());
+    let saved = read_json(&run.join("checkpoints/learner.json"));
+    let saved_steps = saved["env_steps"].as_u64().unwrap();
+    let saved_updates = saved["updates"].as_u64().unwrap();
+    assert!(
+        saved_steps >= steps(&first) && saved_steps < total,
+        "{saved}"
+    );
+    assert_eq!(read_json(&run.join("summary.json"))["interrupted"], true);
+    std::thread::sleep(Duration::from_millis(500));
+    assert!(
+        actor.child().try_wait().unwrap().is_none(),
+        "the actor must wait for the learner to come back"
+    );
+
+    // Same address: the actor reconnects with backoff and the counters go on from the checkpoint.
+    let mut learner = spawn(
+        iob()
+            .args(["learner", "--listen", &addr, "--resume"])
+            .arg(&run),
+        &dir.path().join("learner2.log"),
+    );
+    let resumed = wait_for_status(&addr, Duration::from_secs(60), "the resumed learner", |s| {
+        s["session_id"] != first["session_id"]
+    });
+    assert!(steps(&resumed) >= saved_steps, "{resumed}");
+    assert!(
+        resumed["updates"].as_u64().unwrap() >= saved_updates,
+        "{resumed}"
+    );
+    wait_for_status(
+        &addr,
+        Duration::from_secs(60),
+        "the actor feeding the resumed learner",
+        |s| steps(s) > saved_steps && s["actors_connected"].as_u64() == Some(1),
+    );
+    let log2 = dir.path().join("learner2.log");
+    assert!(
+        learner.wait(Duration::from_secs(150)).success(),
+        "{}",
+        std::fs::read_to_string(&log2).unwrap()
+    );
+    let actor_status = actor.wait(Duration::from_secs(30));
+    assert!(
+        actor_status.success(),
+        "{}",
+        std::fs::read_to_string(dir.path().join("actor.log")).unwrap()
+    );
+    let summary = read_json(&run.join("summary.json"));
+    assert_eq!(summary["resumed_from_step"].as_u64(), Some(saved_steps));
+    assert!(summary["env_steps"].as_u64().unwrap() >= total);
+    assert_eq!(summary["interrupted"], false);
+    let report: Value = serde_json::from_str(
+        std::fs::read_to_string(dir.path().join("actor.log"))
+            .unwrap()
+            .lines()
+            .last()
+            .unwrap(),
+    )
+    .unwrap();
+    assert_eq!(report["exit"], "run over", "{report}");
+}
