@@ -13,7 +13,7 @@ pub enum AgentError {
         path: PathBuf,
         source: std::io::Error,
     },
-    #[error("{path} is not a valid iob {kind} file: {message}")]
+    #[error("{path} is not a valid {kind} file: {message}")]
     Corrupt {
         path: PathBuf,
         kind: &'static str,

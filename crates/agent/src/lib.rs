@@ -41,7 +41,7 @@ pub use error::{AgentError, Result};
 pub use guidance::Precision;
 pub use learner::{Agent, UpdateMetrics};
 pub use replay::{ReplayBuffer, Transition};
-pub use run_loop::{EvalResult, LoopReport, evaluate, run_loop};
+pub use run_loop::{EvalResult, LoopOptions, LoopReport, evaluate, run_loop};
 pub use sources::{
     ActorSource, RandomSource, ScriptedFn, ScriptedSource, SourceOutput, SourcePolicy,
     build_sources,

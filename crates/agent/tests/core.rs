@@ -246,7 +246,7 @@ fn mismatched_or_corrupt_checkpoints_are_refused_with_the_reason() {
         .load_checkpoint(&broken)
         .unwrap_err()
         .to_string();
-    assert!(err.contains("not a valid iob"), "{err}");
+    assert!(err.contains("not a valid iob-checkpoint file"), "{err}");
 
     let actor_only = dir.path().join("actor.safetensors");
     a.export_actor(&actor_only).unwrap();
