@@ -220,10 +220,31 @@ fn launch_runs_to_completion(transport: &str) {
             "status --json lacks {key}: {first}"
         );
     }
-    let later = wait_for_status(&addr, Duration::from_secs(60), "env steps growing", |s| {
-        steps(s) > steps(&first) && s["actors_connected"].as_u64() == Some(2)
-    });
-    assert!(later["weights_version"].as_u64().unwrap() >= 1, "{later}");
+    // Follow the run to its end (the learner stops answering): env steps grow, actors
+    // show up as connected, weights go out.
+    let (mut seen_steps, mut most_connected, mut newest_weights) = (vec![steps(&first)], 0, 0);
+    let start = Instant::now();
+    while let Some(s) = status(&addr) {
+        if steps(&s) != *seen_steps.last().unwrap() {
+            seen_steps.push(steps(&s));
+        }
+        most_connected = most_connected.max(s["actors_connected"].as_u64().unwrap());
+        newest_weights = newest_weights.max(s["weights_version"].as_u64().unwrap());
+        assert!(
+            start.elapsed() < Duration::from_secs(150),
+            "the run did not end"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    assert!(
+        seen_steps.len() >= 2 && seen_steps.windows(2).all(|w| w[0] < w[1]),
+        "env steps {seen_steps:?}"
+    );
+    assert!(most_connected >= 1, "no actor ever showed as connected");
+    assert!(
+        newest_weights >= 2,
+        "weights version stayed at {newest_weights}"
+    );
     let status = launch.wait(Duration::from_secs(150));
     let out = std::fs::read_to_string(dir.path().join("launch.out")).unwrap();
     assert!(status.success(), "iob launch failed:\n{out}");
@@ -236,6 +257,7 @@ fn launch_runs_to_completion(transport: &str) {
     assert!(summary["env_steps"].as_u64().unwrap() >= total, "{summary}");
     assert_eq!(summary["interrupted"], false);
     assert_eq!(summary["transport"], transport);
+    assert_eq!(summary["actors_registered"], 2, "{summary}");
     assert!(summary["final_success_rate"].is_number(), "{summary}");
     // Ratio 1 within a batch or two of rounding: the learner does the owed updates at the end.
     let ratio = summary["updates_per_env_step"].as_f64().unwrap();
@@ -449,4 +471,96 @@ fn a_stopped_learner_resumes_from_its_checkpoint_and_the_actor_reconnects() {
     )
     .unwrap();
     assert_eq!(report["exit"], "run over", "{report}");
+}
+
+/// SAC on the point task, one environment: `iob train` and `iob launch` with one actor at
+/// one update per env step. Measured (2 loaded cores): both first succeed at step 3000 and
+/// reach best success 0.9 (train) and 0.7 (distributed) within 5000 steps, in ~15 s each.
+const EQUIVALENCE: &str = r#"
+[run]
+name = "equivalence"
+total_env_steps = 6000
+eval_every = 500
+eval_episodes = 10
+checkpoint_every = 0
+log_every = 500
+threads = 1
+[env]
+task = "point-reach"
+envs_per_actor = 1
+[agent]
+algorithm = "sac"
+actor_hidden = [64, 64]
+critic_hidden = [64, 64]
+critics = 2
+batch_size = 128
+random_steps = 500
+guidance_start = 0
+replay_capacity = 100000
+[distributed]
+transport = "iceoryx2"
+listen = "127.0.0.1:0"
+batch_transitions = 10
+weights_every = 10
+samples_per_insert = 1.0
+rate_tolerance = 20
+"#;
+
+#[test]
+fn one_actor_at_ratio_one_learns_the_point_task_like_iob_train() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("eq.toml");
+    std::fs::write(&cfg, EQUIVALENCE).unwrap();
+    let train = iob()
+        .args(["train", "--no-progress", "--json", "--config"])
+        .arg(&cfg)
+        .arg("--out")
+        .arg(dir.path().join("train"))
+        .output()
+        .unwrap();
+    assert!(
+        train.status.success(),
+        "{}",
+        String::from_utf8_lossy(&train.stderr)
+    );
+    let train: Value = serde_json::from_slice(&train.stdout).unwrap();
+    let launch = iob()
+        .args([
+            "launch",
+            "--actors",
+            "1",
+            "--status-every",
+            "0",
+            "--json",
+            "--config",
+        ])
+        .arg(&cfg)
+        .arg("--out")
+        .arg(dir.path().join("dist"))
+        .output()
+        .unwrap();
+    assert!(
+        launch.status.success(),
+        "{}",
+        String::from_utf8_lossy(&launch.stderr)
+    );
+    let report: Value = serde_json::from_slice(&launch.stdout).unwrap();
+    let dist = &report["summary"];
+    let ratio = dist["updates_per_env_step"].as_f64().unwrap();
+    assert!((ratio - 1.0).abs() < 0.01, "{dist}");
+    // Tolerance: the distributed run succeeds, no more than 2000 steps after the trainer
+    // first did, and reaches a best success rate of at least 0.3 as the trainer must too.
+    let first = |s: &Value| s["first_success_step"].as_u64();
+    let train_first =
+        first(&train).unwrap_or_else(|| panic!("iob train did not learn the point task: {train}"));
+    let dist_first =
+        first(dist).unwrap_or_else(|| panic!("the distributed run never succeeded: {dist}"));
+    assert!(
+        dist_first <= train_first + 2000,
+        "distributed first success at {dist_first}, train at {train_first}"
+    );
+    for (who, s) in [("train", &train), ("distributed", dist)] {
+        let best = s["best_success_rate"].as_f64().unwrap();
+        assert!(best >= 0.3, "{who}: best success rate {best}: {s}");
+    }
 }

@@ -832,12 +832,14 @@ impl Learner {
             logs.updates.write(&row)?;
             logs.window = MetricsWindow::default();
         }
-        if crossed(before, t, eval_every) {
+        // At the end of the run the final evaluation and checkpoint follow the owed updates.
+        let last = t >= cfg.total_env_steps;
+        if crossed(before, t, eval_every) && !last {
             let r = self.evaluate(t, &mut logs.eval)?;
             logs.progress
                 .set_message(format!("success {:.2}", r.success_rate));
         }
-        if crossed(before, t, checkpoint_every) {
+        if crossed(before, t, checkpoint_every) && !last {
             self.checkpoint()?;
         }
         Ok(())
