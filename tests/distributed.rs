@@ -564,3 +564,196 @@ fn one_actor_at_ratio_one_learns_the_point_task_like_iob_train() {
         assert!(best >= 0.3, "{who}: best success rate {best}: {s}");
     }
 }
+
+/// Two network namespaces joined by a veth pair; removed on drop.
+struct NetnsPair {
+    learner_ns: String,
+    actor_ns: String,
+    learner_ip: String,
+}
+
+impl NetnsPair {
+    fn ip(args: &[&str]) -> Result<(), String> {
+        let out = Command::new("ip")
+            .args(args)
+            .output()
+            .map_err(|e| format!("ip: {e}"))?;
+        if out.status.success() {
+            Ok(())
+        } else {
+            Err(format!(
+                "ip {}: {}",
+                args.join(" "),
+                String::from_utf8_lossy(&out.stderr).trim()
+            ))
+        }
+    }
+
+    fn create() -> Result<Self, String> {
+        let id = std::process::id();
+        let pair = Self {
+            learner_ns: format!("iob-l-{id}"),
+            actor_ns: format!("iob-a-{id}"),
+            learner_ip: format!("10.231.{}.1", id % 250),
+        };
+        let actor_ip = format!("10.231.{}.2/24", id % 250);
+        let (va, vb) = (format!("iobv{id}a"), format!("iobv{id}b"));
+        let (l, a) = (pair.learner_ns.as_str(), pair.actor_ns.as_str());
+        let learner_cidr = format!("{}/24", pair.learner_ip);
+        Self::ip(&["netns", "add", l])?;
+        Self::ip(&["netns", "add", a])?;
+        Self::ip(&["link", "add", &va, "type", "veth", "peer", "name", &vb])?;
+        Self::ip(&["link", "set", &va, "netns", l])?;
+        Self::ip(&["link", "set", &vb, "netns", a])?;
+        for (ns, dev, addr) in [(l, &va, &learner_cidr), (a, &vb, &actor_ip)] {
+            Self::ip(&["-n", ns, "addr", "add", addr, "dev", dev])?;
+            Self::ip(&["-n", ns, "link", "set", dev, "up"])?;
+            Self::ip(&["-n", ns, "link", "set", "lo", "up"])?;
+        }
+        Ok(pair)
+    }
+
+    fn exec(&self, ns: &str) -> Command {
+        let mut c = Command::new("ip");
+        c.args(["netns", "exec", ns, env!("CARGO_BIN_EXE_iob")]);
+        c
+    }
+}
+
+impl Drop for NetnsPair {
+    fn drop(&mut self) {
+        // Deleting a namespace removes its end of the veth pair, and so the pair.
+        let _ = Self::ip(&["netns", "del", &self.learner_ns]);
+        let _ = Self::ip(&["netns", "del", &self.actor_ns]);
+    }
+}
+
+#[test]
+fn learner_and_actor_in_two_network_namespaces_over_grpc() {
+    let pair = match NetnsPair::create() {
+        Ok(p) => p,
+        Err(why) => {
+            println!("skipped: cannot create network namespaces here ({why})");
+            return;
+        }
+    };
+    let (dir, cfg, run) = setup("netns", "grpc", 800, "");
+    let mut learner = spawn(
+        pair.exec(&pair.learner_ns)
+            .args([
+                "learner",
+                "--listen",
+                &format!("{}:0", pair.learner_ip),
+                "--config",
+            ])
+            .arg(&cfg)
+            .arg("--out")
+            .arg(&run),
+        &dir.path().join("learner.log"),
+    );
+    let addr = wait_for_file(&run.join("learner.addr"), Duration::from_secs(60));
+    assert!(addr.starts_with(&pair.learner_ip), "{addr}");
+    let mut actor = spawn(
+        pair.exec(&pair.actor_ns)
+            .args([
+                "actor",
+                "--id",
+                "remote",
+                "--give-up-after",
+                "60",
+                "--learner",
+                &addr,
+                "--config",
+            ])
+            .arg(&cfg),
+        &dir.path().join("actor.log"),
+    );
+    // Status across the namespaces, from the actor's side.
+    let start = Instant::now();
+    loop {
+        let out = pair
+            .exec(&pair.actor_ns)
+            .args(["status", "--json", "--addr", &addr])
+            .output()
+            .unwrap();
+        if out.status.success() {
+            let s: Value = serde_json::from_slice(&out.stdout).unwrap();
+            if steps(&s) > 0 {
+                break;
+            }
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(60),
+            "no progress seen from the actor's namespace"
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    let log = dir.path().join("learner.log");
+    assert!(
+        learner.wait(Duration::from_secs(120)).success(),
+        "{}",
+        std::fs::read_to_string(&log).unwrap()
+    );
+    assert!(actor.wait(Duration::from_secs(30)).success());
+    let summary = read_json(&run.join("summary.json"));
+    assert!(summary["env_steps"].as_u64().unwrap() >= 800, "{summary}");
+    assert_eq!(summary["actors_registered"], 1);
+}
+
+#[test]
+fn sigterm_stops_a_launch_cleanly_with_a_final_checkpoint() {
+    let (dir, cfg, run) = setup("stop", "iceoryx2", 50_000, "");
+    let mut launch = spawn(
+        iob()
+            .args([
+                "launch",
+                "--actors",
+                "2",
+                "--status-every",
+                "0",
+                "--json",
+                "--config",
+            ])
+            .arg(&cfg)
+            .arg("--out")
+            .arg(&run),
+        &dir.path().join("launch.out"),
+    );
+    let addr = wait_for_file(&run.join("learner.addr"), Duration::from_secs(60));
+    wait_for_status(&addr, Duration::from_secs(60), "300 env steps", |s| {
+        steps(s) >= 300
+    });
+    let processes = read_json(&run.join("processes.json"));
+    launch.signal("-TERM");
+    let status = launch.wait(Duration::from_secs(60));
+    let out = std::fs::read_to_string(dir.path().join("launch.out")).unwrap();
+    assert!(status.success(), "{out}");
+    let report: Value = serde_json::from_str(out.lines().last().unwrap()).unwrap();
+    assert_eq!(report["interrupted"], true, "{report}");
+    let summary = read_json(&run.join("summary.json"));
+    assert_eq!(summary["interrupted"], true);
+    let counters = read_json(&run.join("checkpoints/learner.json"));
+    assert_eq!(
+        counters["env_steps"], summary["env_steps"],
+        "the final checkpoint is the stopping point"
+    );
+    assert!(run.join("checkpoints/latest.safetensors").is_file());
+    // Nothing is left running.
+    let mut pids = vec![processes["learner"].as_u64().unwrap()];
+    pids.extend(
+        processes["actors"]
+            .as_object()
+            .unwrap()
+            .values()
+            .map(|p| p.as_u64().unwrap()),
+    );
+    for pid in pids {
+        let alive = Command::new("kill")
+            .args(["-0", &pid.to_string()])
+            .stderr(Stdio::null())
+            .status()
+            .unwrap()
+            .success();
+        assert!(!alive, "process {pid} outlived the launcher");
+    }
+}
