@@ -22,6 +22,7 @@ fn config() -> RunConfig {
         eval_every = 0
         checkpoint_every = 0
         log_every = 100
+        threads = 1
         [env]
         task = "point-reach"
         [agent]

@@ -13,6 +13,9 @@ fn tiny_config() -> RunConfig {
         checkpoint_every = 300
         log_every = 100
         checkpoint_replay = true
+        # One intra-op thread: the tests run side by side, and competing libtorch thread
+        # pools on a small machine make them 20x slower.
+        threads = 1
         [env]
         task = "point-reach"
         envs_per_actor = 2
