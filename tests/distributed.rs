@@ -377,9 +377,18 @@ fn a_killed_actor_is_restarted_and_replay_only_holds_whole_batches() {
 }
 
 #[test]
-fn a_stopped_learner_resumes_from_its_checkpoint_and_the_actor_reconnects() {
+fn a_stopped_learner_resumes_from_its_checkpoint_and_the_actor_reconnects_grpc() {
+    resume_with("grpc");
+}
+
+#[test]
+fn a_stopped_learner_resumes_from_its_checkpoint_and_the_actor_reconnects_iceoryx2() {
+    resume_with("iceoryx2");
+}
+
+fn resume_with(transport: &str) {
     let total = 1600;
-    let (dir, cfg, run) = setup("resume", "grpc", total, "");
+    let (dir, cfg, run) = setup(&format!("resume-{transport}"), transport, total, "");
     let mut learner = spawn(
         iob()
             .args(["learner", "--listen", "127.0.0.1:0", "--config"])
@@ -462,6 +471,11 @@ fn a_stopped_learner_resumes_from_its_checkpoint_and_the_actor_reconnects() {
     assert_eq!(summary["resumed_from_step"].as_u64(), Some(saved_steps));
     assert!(summary["env_steps"].as_u64().unwrap() >= total);
     assert_eq!(summary["interrupted"], false);
+    // The actor re-registered before sending to the new learner: nothing was turned away.
+    assert!(
+        summary["rejected_batches"].as_object().unwrap().is_empty(),
+        "{summary}"
+    );
     let report: Value = serde_json::from_str(
         std::fs::read_to_string(dir.path().join("actor.log"))
             .unwrap()

@@ -11,7 +11,9 @@
 //!   the episodes that finished in them; a batch is sent whole.
 //! * New weights are taken, without blocking, before each step.
 //! * If the learner goes away the actor keeps retrying with backoff (it re-registers with
-//!   a restarted learner) and gives up after `--give-up-after` without a learner. It exits
+//!   a restarted learner: the gRPC client does so itself; over iceoryx2 the actor asks
+//!   for the status, and so the learner's session, before each batch) and gives up after
+//!   `--give-up-after` without a learner. It exits
 //!   cleanly when the learner reports the run over (`env_steps` reached
 //!   `run.total_env_steps`) or on Ctrl-C / SIGTERM.
 
@@ -437,12 +439,14 @@ impl Actor {
     /// Asks the learner how far the run is; re-registers with a restarted learner whose
     /// transport does not do so by itself (iceoryx2). Fails after `give_up_after` without
     /// an answer.
-    fn poll_status(&mut self, first: bool) -> Result<()> {
+    /// Returns whether the learner answered.
+    fn poll_status(&mut self, first: bool) -> Result<bool> {
         self.view.asked = Instant::now();
         match self.link.client.status() {
             Ok(status) => {
                 self.view.reachable_at = Instant::now();
                 self.apply_status(&status)?;
+                Ok(true)
             }
             Err(e) => {
                 let gone = self.view.reachable_at.elapsed();
@@ -456,9 +460,9 @@ impl Actor {
                 if first || gone > Duration::from_secs(2) {
                     tracing::warn!(learner = %self.options.learner, error = %e, "learner unreachable; retrying");
                 }
+                Ok(false)
             }
         }
-        Ok(())
     }
 
     fn apply_status(&mut self, status: &v1::StatusReply) -> Result<()> {
@@ -484,6 +488,16 @@ impl Actor {
         loop {
             if stop.load(Ordering::SeqCst) {
                 return Ok(Sent::Stopped);
+            }
+            // Shared memory cannot tell a restarted learner from the old one: ask first
+            // (re-registering if the session changed), or the new learner would turn the
+            // batch away as from an unknown actor.
+            if self.link.transport == Transport::Iceoryx2 && !self.poll_status(false)? {
+                std::thread::sleep(Duration::from_millis(200));
+                continue;
+            }
+            if self.view.over {
+                return Ok(Sent::RunOver);
             }
             let version = self.policy.version().unwrap_or(0);
             let batch = self.adder.batch(version);
