@@ -12,8 +12,9 @@
 //! * Like `iob train` it evaluates on its own environment, writes the metrics CSVs,
 //!   checkpoints (with its counters, so `--resume` continues from them) and a summary.
 //! * Ctrl-C / SIGTERM stop it with a final checkpoint; it stops by itself after
-//!   `run.total_env_steps`, after telling the actors (status `env_steps` at the total)
-//!   for a short grace period.
+//!   `run.total_env_steps` (batches enter whole, so the count may end up to one batch
+//!   past it) and the updates those steps are owed, after telling the actors (status
+//!   `env_steps` at the total) for a short grace period.
 //!
 //! Weights version `v` is the learner's update count plus one, so that the initial weights
 //! (no updates yet) can be broadcast too: version 0 means "none" on the wire.
