@@ -11,6 +11,15 @@ use serde_json::Value;
 
 const BATCH: u64 = 50;
 
+/// These tests start several processes each and assert on timing-dependent progress; on a
+/// 2-core machine side-by-side runs starve each other, so they run one at a time.
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    // A failed test must not fail the others through the poisoned lock.
+    SERIAL.lock().unwrap_or_else(|p| p.into_inner())
+}
+
 fn iob() -> Command {
     Command::new(env!("CARGO_BIN_EXE_iob"))
 }
@@ -282,16 +291,19 @@ fn launch_runs_to_completion(transport: &str) {
 
 #[test]
 fn launch_over_iceoryx2_runs_to_completion_and_answers_status() {
+    let _serial = serial();
     launch_runs_to_completion("iceoryx2");
 }
 
 #[test]
 fn launch_over_grpc_runs_to_completion_and_answers_status() {
+    let _serial = serial();
     launch_runs_to_completion("grpc");
 }
 
 #[test]
 fn a_killed_actor_is_restarted_and_replay_only_holds_whole_batches() {
+    let _serial = serial();
     let total = 1400;
     let (dir, cfg, run) = setup("kill", "iceoryx2", total, "");
     let mut launch = spawn(
@@ -378,11 +390,13 @@ fn a_killed_actor_is_restarted_and_replay_only_holds_whole_batches() {
 
 #[test]
 fn a_stopped_learner_resumes_from_its_checkpoint_and_the_actor_reconnects_grpc() {
+    let _serial = serial();
     resume_with("grpc");
 }
 
 #[test]
 fn a_stopped_learner_resumes_from_its_checkpoint_and_the_actor_reconnects_iceoryx2() {
+    let _serial = serial();
     resume_with("iceoryx2");
 }
 
@@ -522,6 +536,7 @@ rate_tolerance = 20
 
 #[test]
 fn one_actor_at_ratio_one_learns_the_point_task_like_iob_train() {
+    let _serial = serial();
     let dir = tempfile::tempdir().unwrap();
     let cfg = dir.path().join("eq.toml");
     std::fs::write(&cfg, EQUIVALENCE).unwrap();
@@ -644,6 +659,7 @@ impl Drop for NetnsPair {
 
 #[test]
 fn learner_and_actor_in_two_network_namespaces_over_grpc() {
+    let _serial = serial();
     let pair = match NetnsPair::create() {
         Ok(p) => p,
         Err(why) => {
@@ -716,6 +732,7 @@ fn learner_and_actor_in_two_network_namespaces_over_grpc() {
 
 #[test]
 fn sigterm_stops_a_launch_cleanly_with_a_final_checkpoint() {
+    let _serial = serial();
     let (dir, cfg, run) = setup("stop", "iceoryx2", 50_000, "");
     let mut launch = spawn(
         iob()

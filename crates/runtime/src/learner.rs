@@ -471,6 +471,15 @@ impl Learner {
                 .unwrap_or(0)
         );
         let shared = Arc::new(LearnerShared::new(session_id));
+        // Status answers as soon as the service listens: with the resumed counters, not zeros.
+        *shared.snapshot.lock().unwrap_or_else(|p| p.into_inner()) = v1::StatusReply {
+            env_steps: counters.env_steps,
+            updates: agent.updates(),
+            replay_size: agent.replay().len() as u64,
+            weights_version: counters.weights_version,
+            episodes: counters.episodes,
+            ..Default::default()
+        };
         let mut server_config = GrpcServerConfig::new(listen, shape);
         server_config.token = (!d.token.is_empty()).then(|| d.token.clone());
         server_config.shutdown_grace = Duration::from_secs(2);

@@ -222,6 +222,10 @@ pub struct IceoryxTransitionSender {
     _node: Node<Ipc>,
     config: IceoryxConfig,
     seq: u64,
+    /// A learner has received from this sender before: if the subscriber count drops to
+    /// zero after that, the learner left, and whoever subscribes next may be a restarted
+    /// learner that does not know this actor yet.
+    had_learner: bool,
 }
 
 impl IceoryxTransitionSender {
@@ -260,6 +264,7 @@ impl IceoryxTransitionSender {
             _node: node,
             config: config.clone(),
             seq: 0,
+            had_learner: false,
         })
     }
 
@@ -373,8 +378,21 @@ impl TransitionSender for IceoryxTransitionSender {
         let start = Instant::now();
         let mut pause = Duration::from_micros(100);
         loop {
+            if self.service.dynamic_config().number_of_subscribers() == 0 && self.had_learner {
+                // The learner left. Do not hand this batch to whoever subscribes next: a
+                // restarted learner would turn it away as from an unknown actor. The caller
+                // re-registers (asks the learner's session over gRPC) and sends again.
+                return Err(TransportError::Timeout {
+                    what: format!(
+                        "the learner left {name}; re-register with it before sending batch {}",
+                        self.seq
+                    ),
+                    after: start.elapsed(),
+                });
+            }
             self.wait_for_learner()?;
             if self.publish_once(batch, id)? > 0 {
+                self.had_learner = true;
                 break;
             }
             if start.elapsed() >= self.config.send_timeout {

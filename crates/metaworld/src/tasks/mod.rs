@@ -10,6 +10,8 @@ pub mod hammer;
 pub mod peg_insert_side;
 pub mod pick_place;
 pub mod pick_place_wall;
+#[cfg(test)]
+mod pinned;
 pub mod push;
 pub mod push_back;
 pub mod push_wall;

@@ -200,8 +200,7 @@ impl Task for SawyerPushWallEnvV3 {
 
 #[cfg(test)]
 mod tests {
-    use crate::policies::policy_for;
-    use crate::tasks::make;
+    use crate::tasks::pinned::check_scripted_episode;
 
     /// Python reference values (metaworld 3.1.1, MuJoCo 3.17, the `reset_mocap_welds` patch of
     /// tests/parity/parity.py): `env._last_rand_vec = RAND_VEC` frozen, `env.reset()`, then
@@ -293,55 +292,15 @@ mod tests {
         ),
     ];
     const FIRST_SUCCESS: usize = 73;
-    /// Parity runs show ~1e-15; anything near this bound is a real difference.
-    const TOL: f64 = 1e-12;
-
-    fn assert_close(got: &[f64], expected: &[f64], what: &str) {
-        assert_eq!(got.len(), expected.len(), "{what}: length");
-        for (i, (g, e)) in got.iter().zip(expected).enumerate() {
-            assert!((g - e).abs() <= TOL, "{what}[{i}]: {g} vs Python {e}");
-        }
-    }
 
     #[test]
     fn scripted_episode_matches_python() {
-        let mut env = make("push-wall-v3").unwrap();
-        assert_close(
-            env.reset_with_rand_vec(&RAND_VEC).unwrap(),
+        check_scripted_episode(
+            "push-wall-v3",
+            &RAND_VEC,
             &PY_RESET_OBS,
-            "reset obs",
+            &PY_STEPS,
+            FIRST_SUCCESS,
         );
-        let policy = policy_for("push-wall-v3").unwrap();
-        let mut pins = PY_STEPS.iter();
-        let mut next = pins.next();
-        let mut first_success = None;
-        for t in 1..=FIRST_SUCCESS {
-            let action = policy.raw_action(env.obs());
-            let step = env.step_info(&action).unwrap();
-            if step.info.success > 0.0 && first_success.is_none() {
-                first_success = Some(t);
-            }
-            if let Some((_, reward, info)) = next.filter(|(at, _, _)| *at == t) {
-                let i = step.info;
-                let got = [
-                    i.success,
-                    i.near_object,
-                    i.grasp_success,
-                    i.grasp_reward,
-                    i.in_place_reward,
-                    i.obj_to_target,
-                    i.unscaled_reward,
-                ];
-                assert_close(
-                    &[step.reward],
-                    &[*reward],
-                    &format!("reward after step {t}"),
-                );
-                assert_close(&got, info, &format!("info after step {t}"));
-                next = pins.next();
-            }
-        }
-        assert!(next.is_none(), "not every pinned step was checked");
-        assert_eq!(first_success, Some(FIRST_SUCCESS));
     }
 }
