@@ -120,6 +120,26 @@ fn spawn(cmd: &mut Command, log: &Path) -> Guard {
     ))
 }
 
+/// `iob launch` with 2 actors and `--json`, its output in `<dir>/launch.out`.
+fn spawn_launch(dir: &Path, cfg: &Path, run: &Path, status_every: &str) -> Guard {
+    spawn(
+        iob()
+            .args([
+                "launch",
+                "--actors",
+                "2",
+                "--status-every",
+                status_every,
+                "--json",
+                "--config",
+            ])
+            .arg(cfg)
+            .arg("--out")
+            .arg(run),
+        &dir.join("launch.out"),
+    )
+}
+
 fn wait_for_file(path: &Path, limit: Duration) -> String {
     let start = Instant::now();
     loop {
@@ -189,22 +209,7 @@ fn setup(
 fn launch_runs_to_completion(transport: &str) {
     let total = 1000;
     let (dir, cfg, run) = setup(&format!("launch-{transport}"), transport, total, "");
-    let mut launch = spawn(
-        iob()
-            .args([
-                "launch",
-                "--actors",
-                "2",
-                "--status-every",
-                "1",
-                "--json",
-                "--config",
-            ])
-            .arg(&cfg)
-            .arg("--out")
-            .arg(&run),
-        &dir.path().join("launch.out"),
-    );
+    let mut launch = spawn_launch(dir.path(), &cfg, &run, "1");
     let addr = wait_for_file(&run.join("learner.addr"), Duration::from_secs(60));
     let first = wait_for_status(&addr, Duration::from_secs(60), "env steps", |s| {
         steps(s) > 0
@@ -306,22 +311,7 @@ fn a_killed_actor_is_restarted_and_replay_only_holds_whole_batches() {
     let _serial = serial();
     let total = 1400;
     let (dir, cfg, run) = setup("kill", "iceoryx2", total, "");
-    let mut launch = spawn(
-        iob()
-            .args([
-                "launch",
-                "--actors",
-                "2",
-                "--status-every",
-                "0",
-                "--json",
-                "--config",
-            ])
-            .arg(&cfg)
-            .arg("--out")
-            .arg(&run),
-        &dir.path().join("launch.out"),
-    );
+    let mut launch = spawn_launch(dir.path(), &cfg, &run, "0");
     let addr = wait_for_file(&run.join("learner.addr"), Duration::from_secs(60));
     let before = wait_for_status(&addr, Duration::from_secs(60), "400 env steps", |s| {
         steps(s) >= 400
@@ -734,22 +724,7 @@ fn learner_and_actor_in_two_network_namespaces_over_grpc() {
 fn sigterm_stops_a_launch_cleanly_with_a_final_checkpoint() {
     let _serial = serial();
     let (dir, cfg, run) = setup("stop", "iceoryx2", 50_000, "");
-    let mut launch = spawn(
-        iob()
-            .args([
-                "launch",
-                "--actors",
-                "2",
-                "--status-every",
-                "0",
-                "--json",
-                "--config",
-            ])
-            .arg(&cfg)
-            .arg("--out")
-            .arg(&run),
-        &dir.path().join("launch.out"),
-    );
+    let mut launch = spawn_launch(dir.path(), &cfg, &run, "0");
     let addr = wait_for_file(&run.join("learner.addr"), Duration::from_secs(60));
     wait_for_status(&addr, Duration::from_secs(60), "300 env steps", |s| {
         steps(s) >= 300

@@ -568,6 +568,12 @@ pub fn norm3(v: Vec3) -> f64 {
     (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt()
 }
 
+/// `np.linalg.norm((a - b) * scaling)`, the wall tasks' distance to their midpoint.
+pub fn scaled_dist(a: Vec3, b: Vec3, scaling: Vec3) -> f64 {
+    let d = sub3(a, b);
+    norm3([d[0] * scaling[0], d[1] * scaling[1], d[2] * scaling[2]])
+}
+
 /// `np.linalg.norm` of a 2-vector.
 pub fn norm2(v: [f64; 2]) -> f64 {
     (v[0] * v[0] + v[1] * v[1]).sqrt()

@@ -6,7 +6,7 @@ use crate::reward_utils::{Sigmoid, hamacher_product, tolerance};
 use crate::rotation::quat_xyzw_from_matrix;
 use crate::sawyer_xyz_env::{
     ACTION_DIM, CagingDensity, CagingParams, Info, ModelNames, OBS_DIM, Quat, SawyerBase, Task,
-    TaskSpec, Vec3, norm2, norm3, sub3,
+    TaskSpec, Vec3, norm2, norm3, scaled_dist, sub3,
 };
 
 pub const SPEC: TaskSpec = TaskSpec {
@@ -40,12 +40,6 @@ struct Reward {
     obj_to_target: f64,
     object_grasped: f64,
     in_place_part2: f64,
-}
-
-/// `np.linalg.norm((a - b) * scaling)`.
-fn scaled_dist(a: Vec3, b: Vec3, scaling: Vec3) -> f64 {
-    let d = sub3(a, b);
-    norm3([d[0] * scaling[0], d[1] * scaling[1], d[2] * scaling[2]])
 }
 
 impl SawyerPickPlaceWallEnvV3 {
