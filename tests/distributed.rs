@@ -207,7 +207,9 @@ fn setup(
 }
 
 fn launch_runs_to_completion(transport: &str) {
-    let total = 1000;
+    // Long enough (a few seconds) that the status polls below see env steps grow even when
+    // the machine is quiet: at 1000 steps a gRPC run once ended before the second poll.
+    let total = 4000;
     let (dir, cfg, run) = setup(&format!("launch-{transport}"), transport, total, "");
     let mut launch = spawn_launch(dir.path(), &cfg, &run, "1");
     let addr = wait_for_file(&run.join("learner.addr"), Duration::from_secs(60));
