@@ -229,7 +229,7 @@ impl BehaviorPolicy {
             device,
             rng: rng_for(seed, stream::ACT),
             version: None,
-            precision: Precision::Fp32,
+            precision: cfg.guidance_precision,
         })
     }
 

@@ -3,34 +3,13 @@
 //! `E_{a~π(·|s)}[min_k Q_θk(s, a) - α log π(a|s)]` with M sampled actions, and the best one
 //! is the guidance policy π_g(·|s). No gradients flow through the selection.
 
-use serde::{Deserialize, Serialize};
 use tch::{Kind, Tensor};
 
 use crate::ensemble::Ensemble;
 use crate::policy::TanhGaussian;
 
-/// Arithmetic used for the critic forward of the guidance scores. `Bf16` runs the
-/// no-grad scoring matmuls in bfloat16 (AMX on recent Xeons); scores are compared in f32.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Precision {
-    #[default]
-    Fp32,
-    Bf16,
-}
-
-impl std::str::FromStr for Precision {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "fp32" | "f32" => Ok(Self::Fp32),
-            "bf16" => Ok(Self::Bf16),
-            other => Err(format!(
-                "unknown precision `{other}` (expected fp32 or bf16)"
-            )),
-        }
-    }
-}
+/// Arithmetic used for the critic forward of the guidance scores (`agent.guidance_precision`).
+pub use iob_config::GuidancePrecision as Precision;
 
 /// The candidate set Π^s of eq. 5 at a batch of states: `[C, B, A]` with the sources first
 /// (`C = n + 1`) and the target policy last.

@@ -172,7 +172,7 @@ impl Agent {
             act_rng: rng_for(seed, stream::ACT),
             updates: 0,
             env_steps: 0,
-            precision: Precision::Fp32,
+            precision: cfg.guidance_precision,
         })
     }
 

@@ -95,6 +95,31 @@ pub enum Algorithm {
     Iob,
 }
 
+/// Arithmetic of the no-grad guidance scoring (eq. 6). `Bf16` runs those critic
+/// matmuls in bfloat16 (AMX on recent Xeons) and rescoring near-ties in fp32; everything
+/// with gradients stays fp32. The test suite checks bf16 picks the same guidance as fp32 on
+/// at least 99% of states.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum GuidancePrecision {
+    #[default]
+    Fp32,
+    Bf16,
+}
+
+impl std::str::FromStr for GuidancePrecision {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "fp32" | "f32" => Ok(Self::Fp32),
+            "bf16" => Ok(Self::Bf16),
+            other => Err(format!(
+                "unknown precision `{other}` (expected fp32 or bf16)"
+            )),
+        }
+    }
+}
+
 /// The agent's hyper-parameters (paper, Table 1 and section 4).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -128,6 +153,8 @@ pub struct AgentConfig {
     pub guidance_samples: usize,
     /// Environment steps before guidance is used (the paper: 0.25M).
     pub guidance_start: u64,
+    /// Arithmetic of the guidance scoring: `fp32` (exact, the default) or `bf16`.
+    pub guidance_precision: GuidancePrecision,
     /// Environment steps of uniformly random actions before the policy acts.
     pub random_steps: u64,
     /// Gradient updates per environment step.
@@ -155,6 +182,7 @@ impl Default for AgentConfig {
             epsilon: 0.2,
             guidance_samples: 5,
             guidance_start: 250_000,
+            guidance_precision: GuidancePrecision::Fp32,
             random_steps: 10_000,
             updates_per_step: 1.0,
             replay_capacity: 1_000_000,

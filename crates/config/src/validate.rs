@@ -238,7 +238,7 @@ impl DistributedConfig {
 mod tests {
     use std::path::Path;
 
-    use crate::{Algorithm, RunConfig};
+    use crate::{Algorithm, GuidancePrecision, RunConfig};
 
     fn parse(text: &str) -> Result<RunConfig, String> {
         RunConfig::parse(text, Path::new("test.toml")).map_err(|e| e.to_string())
@@ -260,6 +260,16 @@ mod tests {
         assert_eq!(a.epsilon, 0.2);
         assert_eq!(a.guidance_samples, 5);
         assert_eq!(a.algorithm, Algorithm::Iob);
+        assert_eq!(a.guidance_precision, GuidancePrecision::Fp32);
+    }
+
+    #[test]
+    fn guidance_precision_is_a_config_choice() {
+        let c = parse(&format!("{SOURCES}[agent]\nguidance_precision = \"bf16\"\n")).unwrap();
+        assert_eq!(c.agent.guidance_precision, GuidancePrecision::Bf16);
+        let err = parse(&format!("{SOURCES}[agent]\nguidance_precision = \"fp16\"\n"))
+            .unwrap_err();
+        assert!(err.contains("fp16") && err.contains("bf16"), "{err}");
     }
 
     #[test]
