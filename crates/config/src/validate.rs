@@ -265,10 +265,15 @@ mod tests {
 
     #[test]
     fn guidance_precision_is_a_config_choice() {
-        let c = parse(&format!("{SOURCES}[agent]\nguidance_precision = \"bf16\"\n")).unwrap();
+        let c = parse(&format!(
+            "{SOURCES}[agent]\nguidance_precision = \"bf16\"\n"
+        ))
+        .unwrap();
         assert_eq!(c.agent.guidance_precision, GuidancePrecision::Bf16);
-        let err = parse(&format!("{SOURCES}[agent]\nguidance_precision = \"fp16\"\n"))
-            .unwrap_err();
+        let err = parse(&format!(
+            "{SOURCES}[agent]\nguidance_precision = \"fp16\"\n"
+        ))
+        .unwrap_err();
         assert!(err.contains("fp16") && err.contains("bf16"), "{err}");
     }
 
