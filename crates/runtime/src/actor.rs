@@ -71,18 +71,20 @@ pub struct ActorReport {
 }
 
 /// The adder: packs transitions (f64 from the environment, f32 on the wire) and the
-/// episodes that ended among them into one batch.
+/// episodes that ended among them into one batch, numbered for the learner's dedupe.
 pub struct Adder {
     batch: TransitionBatch,
     capacity: usize,
 }
 
 impl Adder {
-    pub fn new(actor_id: &str, shape: Shape, capacity: usize) -> Self {
-        Self {
-            batch: TransitionBatch::with_capacity(actor_id, shape, 0, capacity),
-            capacity,
-        }
+    /// `instance` names this actor process among all that use `actor_id` (restarts reuse
+    /// ids); its batches are numbered from 1.
+    pub fn new(actor_id: &str, shape: Shape, capacity: usize, instance: u64) -> Self {
+        let mut batch = TransitionBatch::with_capacity(actor_id, shape, 0, capacity);
+        batch.instance = instance;
+        batch.seq = 1;
+        Self { batch, capacity }
     }
 
     /// Adds the transition `obs --act--> step`.
@@ -115,8 +117,11 @@ impl Adder {
         &self.batch
     }
 
+    /// Starts the next batch. Only here does the number advance: a batch sent again
+    /// keeps its number, so the learner can tell it is one it may have stored.
     pub fn clear(&mut self) {
         self.batch.clear();
+        self.batch.seq += 1;
     }
 }
 
@@ -263,7 +268,12 @@ pub fn run_actor(config: &RunConfig, options: &ActorOptions) -> Result<ActorRepo
     let envs = VecEnv::new(envs, seed).context("cannot reset the environments")?;
     let now = Instant::now();
     let actor = Actor {
-        adder: Adder::new(&actor_id, shape, config.distributed.batch_transitions),
+        adder: Adder::new(
+            &actor_id,
+            shape,
+            config.distributed.batch_transitions,
+            instance_id(),
+        ),
         config: config.clone(),
         options: options.clone(),
         info,
@@ -289,6 +299,15 @@ pub fn run_actor(config: &RunConfig, options: &ActorOptions) -> Result<ActorRepo
         },
     };
     actor.run()
+}
+
+/// A number that differs between actor processes (time and pid; never 0, which means
+/// "not deduplicated"). Only batch identity depends on it, never what the actor does.
+fn instance_id() -> u64 {
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |t| t.as_nanos() as u64);
+    boundary_seed(nanos, u64::from(std::process::id())).max(1)
 }
 
 fn hostname() -> String {

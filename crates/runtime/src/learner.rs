@@ -90,6 +90,58 @@ struct LearnerCounters {
     limiter: RateLimiter,
     #[serde(flatten)]
     eval: EvalRecord,
+    /// What replay already holds of each actor, so that a batch sent again (its ack was
+    /// lost) is dropped, by this process or by one resumed from the checkpoint.
+    #[serde(default)]
+    delivered: Delivered,
+    #[serde(default)]
+    duplicates_dropped: u64,
+}
+
+/// Instances remembered per actor id: more than one, because batches of an actor's
+/// previous process may still be queued when its restart (same id) sends its first.
+const INSTANCES_PER_ACTOR: usize = 4;
+
+/// The newest stored [`TransitionBatch::seq`] of one actor instance.
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq)]
+struct SeqMark {
+    instance: u64,
+    seq: u64,
+}
+
+/// Newest stored sequence number per actor id and instance (most recent instance first).
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq, Eq)]
+#[serde(transparent)]
+struct Delivered(BTreeMap<String, Vec<SeqMark>>);
+
+impl Delivered {
+    /// Whether `batch` is new, remembering it if so. Senders number an instance's batches
+    /// upwards and deliver them in order, so a `seq` at or below the newest stored one is
+    /// a resend. Unsequenced batches (instance 0) are always new.
+    fn first_time(&mut self, batch: &TransitionBatch) -> bool {
+        if batch.instance == 0 {
+            return true;
+        }
+        let marks = self.0.entry(batch.actor_id.clone()).or_default();
+        let position = marks.iter().position(|m| m.instance == batch.instance);
+        if let Some(i) = position
+            && batch.seq <= marks[i].seq
+        {
+            return false;
+        }
+        if let Some(i) = position {
+            marks.remove(i);
+        }
+        marks.insert(
+            0,
+            SeqMark {
+                instance: batch.instance,
+                seq: batch.seq,
+            },
+        );
+        marks.truncate(INSTANCES_PER_ACTOR);
+        true
+    }
 }
 
 /// `summary.json` of a distributed run: the trainer's summary plus the deployment.
@@ -104,6 +156,9 @@ pub struct LearnerSummary {
     pub rejected_batches: BTreeMap<String, u64>,
     /// Env step of the checkpoint this process resumed from.
     pub resumed_from_step: Option<u64>,
+    /// Batches acked but not stored because replay had them already (over the run).
+    #[serde(default)]
+    pub duplicates_dropped: u64,
 }
 
 /// Starts a new distributed run and serves it to the end.
@@ -424,6 +479,8 @@ impl Learner {
             weights_version: 0,
             limiter: RateLimiter::new(d.samples_per_insert, d.rate_tolerance),
             eval: EvalRecord::default(),
+            delivered: Delivered::default(),
+            duplicates_dropped: 0,
         };
         let mut resumed_from = None;
         if resume {
@@ -478,6 +535,7 @@ impl Learner {
             replay_size: agent.replay().len() as u64,
             weights_version: counters.weights_version,
             episodes: counters.episodes,
+            duplicates_dropped: counters.duplicates_dropped,
             ..Default::default()
         };
         let mut server_config = GrpcServerConfig::new(listen, shape);
@@ -553,8 +611,14 @@ impl Learner {
             .context("the transition channel failed")
     }
 
-    /// The adder's counterpart: a batch into replay, whole.
+    /// The adder's counterpart: a batch into replay, whole, unless replay has it already
+    /// (the transport acked it, so the actor will not send it again).
     fn ingest(&mut self, batch: &TransitionBatch, episode_log: &mut CsvLog) -> Result<()> {
+        if !self.counters.delivered.first_time(batch) {
+            self.counters.duplicates_dropped += 1;
+            tracing::debug!(actor = %batch.actor_id, instance = batch.instance, seq = batch.seq, "dropped a batch sent again");
+            return Ok(());
+        }
         let s = batch.shape;
         let (o, a, src) = (s.obs_dim, s.action_dim, s.num_sources * s.action_dim);
         let to64 = |v: &[f32]| v.iter().map(|&x| f64::from(x)).collect::<Vec<_>>();
@@ -628,6 +692,7 @@ impl Learner {
                 .collect(),
             transitions_per_sec: rates.0,
             updates_per_sec: rates.1,
+            duplicates_dropped: c.duplicates_dropped,
             ..Default::default()
         };
         *self
@@ -781,6 +846,7 @@ impl Learner {
             actors_registered: self.shared.actors().len(),
             rejected_batches: self.rejects.snapshot(),
             resumed_from_step: self.resumed_from,
+            duplicates_dropped: self.counters.duplicates_dropped,
         };
         self.run.write_summary(&summary)?;
         if !interrupted {
@@ -884,5 +950,71 @@ impl Learner {
         self.checkpointed_at = Some((self.counters.env_steps, self.counters.updates));
         tracing::info!(env_step = self.counters.env_steps, updates = self.counters.updates, path = %path.display(), "checkpoint");
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn batch(actor: &str, instance: u64, seq: u64) -> TransitionBatch {
+        let shape = Shape {
+            obs_dim: 1,
+            action_dim: 1,
+            num_sources: 0,
+        };
+        let mut b = TransitionBatch::with_capacity(actor, shape, 0, 0);
+        (b.instance, b.seq) = (instance, seq);
+        b
+    }
+
+    #[test]
+    fn resent_batches_are_seen_once_per_actor_instance() {
+        let mut d = Delivered::default();
+        assert!(d.first_time(&batch("a", 7, 1)));
+        assert!(!d.first_time(&batch("a", 7, 1)), "a resend");
+        assert!(d.first_time(&batch("a", 7, 2)));
+        assert!(!d.first_time(&batch("a", 7, 1)), "older than the newest");
+        assert!(d.first_time(&batch("b", 7, 1)), "another actor");
+        // A restarted actor (same id, new instance) counts from 1 again; batches of its
+        // previous process that were still queued are told apart by their instance.
+        assert!(d.first_time(&batch("a", 8, 1)));
+        assert!(d.first_time(&batch("a", 7, 3)));
+        assert!(!d.first_time(&batch("a", 8, 1)));
+        // Unsequenced batches are never duplicates.
+        assert!(d.first_time(&batch("a", 0, 0)));
+        assert!(d.first_time(&batch("a", 0, 0)));
+        // Only the newest few instances per actor are remembered.
+        for instance in 100..110 {
+            assert!(d.first_time(&batch("a", instance, 1)));
+        }
+        assert_eq!(d.0["a"].len(), INSTANCES_PER_ACTOR);
+    }
+
+    #[test]
+    fn counters_keep_what_was_delivered_across_a_checkpoint() {
+        let mut counters = LearnerCounters {
+            env_steps: 5,
+            updates: 1,
+            episodes: 0,
+            weights_version: 2,
+            limiter: RateLimiter::new(1.0, 0.1),
+            eval: EvalRecord::default(),
+            delivered: Delivered::default(),
+            duplicates_dropped: 3,
+        };
+        assert!(counters.delivered.first_time(&batch("actor-0", 9, 4)));
+        let json = serde_json::to_string(&counters).unwrap();
+        let mut back: LearnerCounters = serde_json::from_str(&json).unwrap();
+        assert_eq!(back, counters);
+        assert!(!back.delivered.first_time(&batch("actor-0", 9, 4)));
+        // Counters written before deduplication existed still load.
+        let mut old: serde_json::Value = serde_json::from_str(&json).unwrap();
+        let map = old.as_object_mut().unwrap();
+        map.remove("delivered");
+        map.remove("duplicates_dropped");
+        let old: LearnerCounters = serde_json::from_value(old).unwrap();
+        assert_eq!(old.delivered, Delivered::default());
+        assert_eq!(old.duplicates_dropped, 0);
     }
 }

@@ -50,6 +50,7 @@ pub fn to_json(s: &v1::StatusReply) -> Value {
         "transitions_per_sec": s.transitions_per_sec,
         "updates_per_sec": s.updates_per_sec,
         "rejected_batches": s.rejected_batches,
+        "duplicates_dropped": s.duplicates_dropped,
         "protocol_version": s.protocol_version,
         "session_id": s.session_id,
     })
@@ -103,6 +104,7 @@ pub fn to_table(s: &v1::StatusReply) -> String {
                     .join(", ")
             },
         ),
+        ("duplicates dropped", s.duplicates_dropped.to_string()),
         (
             "actors connected",
             format!("{} of {}", s.actors_connected, s.actors.len()),
@@ -177,6 +179,7 @@ mod tests {
             "replay_size",
             "weights_version",
             "last_eval_success",
+            "duplicates_dropped",
         ] {
             assert!(j.get(key).is_some(), "{key} missing");
         }

@@ -54,6 +54,12 @@ pub struct TransitionBatch {
     /// Same layout as `source_mean`.
     pub source_log_std: Vec<f32>,
     pub episodes: Vec<EpisodeStats>,
+    /// Names the actor process that made the batch (0: not deduplicated). With `seq`
+    /// it lets the learner store a batch that was sent again (lost ack) only once.
+    pub instance: u64,
+    /// Position among the batches of `instance`, from 1; the sender keeps it when it
+    /// sends the batch again.
+    pub seq: u64,
 }
 
 /// One transition, borrowed, for [`TransitionBatch::push`].
@@ -94,6 +100,8 @@ impl TransitionBatch {
             source_mean: Vec::with_capacity(capacity * src),
             source_log_std: Vec::with_capacity(capacity * src),
             episodes: Vec::new(),
+            instance: 0,
+            seq: 0,
         }
     }
 
@@ -350,7 +358,7 @@ fn wire_u32(value: usize) -> u32 {
 }
 
 impl TransitionBatch {
-    /// The wire message, with sequence number `seq`.
+    /// The wire message, with sequence number `seq` (senders pass [`Self::seq`]).
     pub fn to_proto(&self, seq: u64) -> v1::TransitionBatch {
         v1::TransitionBatch {
             actor_id: self.actor_id.clone(),
@@ -372,6 +380,7 @@ impl TransitionBatch {
             episode_returns: self.episodes.iter().map(|e| e.episode_return).collect(),
             episode_successes: self.episodes.iter().map(|e| e.success).collect(),
             episode_lengths: self.episodes.iter().map(|e| e.length).collect(),
+            instance: self.instance,
         }
     }
 }
@@ -425,6 +434,8 @@ impl TryFrom<v1::TransitionBatch> for TransitionBatch {
             source_mean: m.source_mean,
             source_log_std: m.source_log_std,
             episodes,
+            instance: m.instance,
+            seq: m.seq,
         })
     }
 }
@@ -473,10 +484,11 @@ mod tests {
 
     #[test]
     fn proto_round_trip_preserves_every_field() {
-        let original = batch(5);
-        let bytes = original.to_proto(9).encode_to_vec();
+        let mut original = batch(5);
+        (original.instance, original.seq) = (0xfeed, 9);
+        let bytes = original.to_proto(original.seq).encode_to_vec();
         let decoded = v1::TransitionBatch::decode(bytes.as_slice()).unwrap();
-        assert_eq!(decoded.seq, 9);
+        assert_eq!((decoded.instance, decoded.seq), (0xfeed, 9));
         assert_eq!(decoded.count, 5);
         let back = TransitionBatch::try_from(decoded).unwrap();
         assert_eq!(back, original);

@@ -92,7 +92,8 @@ pub struct TransitionHeader {
     pub num_sources: u32,
     pub episodes: u32,
     pub weights_version: u64,
-    /// Per-publisher sequence number, from 0.
+    /// [`TransitionBatch::instance`] and [`TransitionBatch::seq`]: the learner's dedupe key.
+    pub instance: u64,
     pub seq: u64,
     pub actor_id_len: u32,
     pub actor_id: [u8; MAX_ACTOR_ID_LEN],
@@ -108,6 +109,7 @@ impl Default for TransitionHeader {
             num_sources: 0,
             episodes: 0,
             weights_version: 0,
+            instance: 0,
             seq: 0,
             actor_id_len: 0,
             actor_id: [0; MAX_ACTOR_ID_LEN],
@@ -221,7 +223,6 @@ pub struct IceoryxTransitionSender {
     service: PubSubFactory<Ipc, [f32], TransitionHeader>,
     _node: Node<Ipc>,
     config: IceoryxConfig,
-    seq: u64,
     /// A learner has received from this sender before: if the subscriber count drops to
     /// zero after that, the learner left, and whoever subscribes next may be a restarted
     /// learner that does not know this actor yet.
@@ -263,7 +264,6 @@ impl IceoryxTransitionSender {
             service,
             _node: node,
             config: config.clone(),
-            seq: 0,
             had_learner: false,
         })
     }
@@ -286,7 +286,8 @@ impl IceoryxTransitionSender {
             h.num_sources = header_u32(batch.shape.num_sources);
             h.episodes = header_u32(e);
             h.weights_version = batch.weights_version;
-            h.seq = self.seq;
+            h.instance = batch.instance;
+            h.seq = batch.seq;
             h.actor_id_len = header_u32(id.len());
             h.actor_id[..id.len()].copy_from_slice(id);
         }
@@ -385,7 +386,7 @@ impl TransitionSender for IceoryxTransitionSender {
                 return Err(TransportError::Timeout {
                     what: format!(
                         "the learner left {name}; re-register with it before sending batch {}",
-                        self.seq
+                        batch.seq
                     ),
                     after: start.elapsed(),
                 });
@@ -397,14 +398,13 @@ impl TransitionSender for IceoryxTransitionSender {
             }
             if start.elapsed() >= self.config.send_timeout {
                 return Err(TransportError::Timeout {
-                    what: format!("delivering batch {} to the learner on {name}", self.seq),
+                    what: format!("delivering batch {} to the learner on {name}", batch.seq),
                     after: self.config.send_timeout,
                 });
             }
             std::thread::sleep(pause);
             pause = (pause * 2).min(Duration::from_millis(10));
         }
-        self.seq += 1;
         Ok(())
     }
 }
@@ -516,6 +516,8 @@ fn decode_transitions(
         source_mean,
         source_log_std,
         episodes,
+        instance: h.instance,
+        seq: h.seq,
     })
 }
 

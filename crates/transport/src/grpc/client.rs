@@ -5,7 +5,9 @@
 //! background task that reconnects with exponential backoff (registering again)
 //! when the learner goes away, so a learner restart costs the actor a pause, not a
 //! crash. Batches not yet acknowledged when a stream breaks are sent again on the
-//! next stream (at-least-once: a batch whose ack was lost may arrive twice).
+//! next stream, with their [`TransitionBatch::instance`] and [`TransitionBatch::seq`]
+//! unchanged: a batch whose ack was lost then arrives twice, and the learner, which
+//! remembers the newest stored `seq` of each actor instance, stores it once.
 
 use std::collections::VecDeque;
 use std::sync::{Arc, Mutex};
@@ -337,7 +339,7 @@ impl GrpcActorClient {
         GrpcTransitionSender {
             queue: Some(queue),
             state,
-            next_seq: 0,
+            queued: 0,
             endpoint: self.shared.config.uri(),
             send_timeout: self.shared.config.send_timeout,
             runtime: self.runtime.clone(),
@@ -410,7 +412,8 @@ impl SendState {
 pub struct GrpcTransitionSender {
     queue: Option<mpsc::UnboundedSender<v1::TransitionBatch>>,
     state: Arc<SendState>,
-    next_seq: u64,
+    /// Batches handed to the pump so far (what `flush` waits to see settled).
+    queued: u64,
     endpoint: String,
     send_timeout: Duration,
     runtime: Arc<tokio::runtime::Runtime>,
@@ -418,7 +421,8 @@ pub struct GrpcTransitionSender {
 
 impl TransitionSender for GrpcTransitionSender {
     fn send(&mut self, batch: &TransitionBatch) -> Result<(), TransportError> {
-        let message = batch.to_proto(self.next_seq);
+        // The batch's own number, not a per-stream one: it must survive resends.
+        let message = batch.to_proto(batch.seq);
         let state = self.state.clone();
         let acquired = self.runtime.block_on(async {
             tokio::time::timeout(self.send_timeout, state.permits.acquire())
@@ -448,7 +452,7 @@ impl TransitionSender for GrpcTransitionSender {
                 self.endpoint
             ))
         })?;
-        self.next_seq += 1;
+        self.queued += 1;
         match self.state.pop_rejection() {
             Some(e) => Err(e),
             None => Ok(()),
@@ -456,7 +460,7 @@ impl TransitionSender for GrpcTransitionSender {
     }
 
     fn flush(&mut self) -> Result<(), TransportError> {
-        let target = self.next_seq;
+        let target = self.queued;
         let mut settled = self.state.settled.subscribe();
         let done = self.runtime.block_on(async {
             tokio::time::timeout(self.send_timeout, settled.wait_for(|n| *n >= target)).await
