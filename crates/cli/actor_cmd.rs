@@ -21,6 +21,12 @@ pub struct ActorArgs {
     /// Exit with an error after this many seconds without reaching the learner.
     #[arg(long, value_name = "SECONDS", default_value_t = 120)]
     pub give_up_after: u64,
+    /// Benchmarks only: pack batches but drop them instead of sending.
+    #[arg(long, hide = true)]
+    pub discard_batches: bool,
+    /// Benchmarks only: rewrite this file with the step count ten times a second.
+    #[arg(long, hide = true, value_name = "FILE")]
+    pub progress_file: Option<PathBuf>,
 }
 
 pub fn run(args: ActorArgs) -> Result<()> {
@@ -29,6 +35,8 @@ pub fn run(args: ActorArgs) -> Result<()> {
         learner: args.learner.clone(),
         id: args.id.clone(),
         give_up_after: Duration::from_secs(args.give_up_after),
+        discard_batches: args.discard_batches,
+        progress_file: args.progress_file.clone(),
     };
     let report = run_actor(&config, &options)
         .with_context(|| format!("actor for the learner at {} failed", args.learner))?;

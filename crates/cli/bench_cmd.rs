@@ -38,7 +38,7 @@ pub enum BenchCommand {
         #[arg(long)]
         json: bool,
     },
-    /// Raw transition throughput of the iceoryx2 and gRPC transports (no environments)
+    /// Transition throughput of iceoryx2 and gRPC, and what shipping costs real actors
     Transport(crate::bench_transport::TransportBenchArgs),
 }
 

@@ -27,6 +27,9 @@ pub struct LearnerArgs {
     /// Print the summary as one JSON line on stdout.
     #[arg(long)]
     pub json: bool,
+    /// Benchmarks only: take batches into replay but never update.
+    #[arg(long, hide = true)]
+    pub ingest_only: bool,
 }
 
 pub fn run(args: LearnerArgs) -> Result<()> {
@@ -34,6 +37,7 @@ pub fn run(args: LearnerArgs) -> Result<()> {
         out: args.out.clone(),
         listen: args.listen.clone(),
         progress: args.progress,
+        ingest_only: args.ingest_only,
     };
     let summary = match (&args.config, &args.resume) {
         (_, Some(dir)) => resume_learner(dir, &options)

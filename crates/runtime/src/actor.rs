@@ -17,6 +17,7 @@
 //!   cleanly when the learner reports the run over (`env_steps` reached
 //!   `run.total_env_steps`) or on Ctrl-C / SIGTERM.
 
+use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
@@ -32,7 +33,7 @@ use iob_transport::{
     EpisodeStats, Shape, TransitionBatch, TransitionRef, TransitionSender, TransportError,
     WeightsBlob, WeightsReceiver,
 };
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::envs::{make_env, make_sources};
 use crate::learner::{data_path, iceoryx_config};
@@ -44,6 +45,8 @@ const STATUS_EVERY: Duration = Duration::from_millis(500);
 const SEND_WAIT: Duration = Duration::from_secs(1);
 /// How long a new actor waits for the learner's first weights before acting without.
 const FIRST_WEIGHTS_WAIT: Duration = Duration::from_secs(10);
+/// How often the actor rewrites its `--progress-file`.
+const PROGRESS_EVERY: Duration = Duration::from_millis(100);
 
 /// What `iob actor` was asked to do.
 #[derive(Debug, Clone)]
@@ -54,6 +57,21 @@ pub struct ActorOptions {
     pub id: Option<String>,
     /// Exit with an error after this long without reaching the learner.
     pub give_up_after: Duration,
+    /// Pack batches as usual but drop them instead of sending (`iob bench transport`'s
+    /// baseline: the same actor, shipping nothing).
+    pub discard_batches: bool,
+    /// Rewrite this file with an [`ActorProgress`] every [`PROGRESS_EVERY`] (for
+    /// benchmarks, which time the actors from outside).
+    pub progress_file: Option<PathBuf>,
+}
+
+/// The actor's step count at a wall-clock time, as written to `--progress-file`.
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
+pub struct ActorProgress {
+    pub env_steps: u64,
+    pub batches: u64,
+    /// Nanoseconds since the Unix epoch.
+    pub unix_nanos: u128,
 }
 
 /// What an actor did, printed when it exits.
@@ -183,7 +201,10 @@ impl LearnerLink {
         let channels = actor_channels(data_path(config), &client, &ice).with_context(|| {
             format!("cannot open the {transport:?} channels to the learner (distributed.transport; iceoryx2 needs the learner on this host)")
         })?;
-        let (sender, weights) = (channels.transitions, channels.weights);
+        let (mut sender, weights) = (channels.transitions, channels.weights);
+        if options.discard_batches {
+            sender = Box::new(DiscardSender);
+        }
         Ok(Self {
             client,
             sender,
@@ -340,6 +361,7 @@ impl Actor {
         self.wait_for_first_weights(&stop);
         let started = Instant::now();
         let mut last_log = Instant::now();
+        let mut last_progress = Instant::now();
         loop {
             if stop.load(Ordering::SeqCst) {
                 return Ok(self.finish("interrupted"));
@@ -387,6 +409,10 @@ impl Actor {
             if self.view.asked.elapsed() >= STATUS_EVERY {
                 self.poll_status(false)?;
             }
+            if last_progress.elapsed() >= PROGRESS_EVERY {
+                self.write_progress()?;
+                last_progress = Instant::now();
+            }
             if last_log.elapsed() >= Duration::from_secs(10) {
                 let rate = self.report.env_steps as f64 / started.elapsed().as_secs_f64().max(1e-9);
                 tracing::info!(
@@ -403,6 +429,25 @@ impl Actor {
                 last_log = Instant::now();
             }
         }
+    }
+
+    fn write_progress(&self) -> Result<()> {
+        let Some(path) = &self.options.progress_file else {
+            return Ok(());
+        };
+        let progress = ActorProgress {
+            env_steps: self.report.env_steps,
+            batches: self.report.batches,
+            unix_nanos: std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0, |t| t.as_nanos()),
+        };
+        // Temporary file and rename, so a reader never sees half of it; no fsync, which
+        // would cost the actor a disk flush ten times a second.
+        let tmp = path.with_extension("tmp");
+        std::fs::write(&tmp, serde_json::to_vec(&progress)?)
+            .and_then(|()| std::fs::rename(&tmp, path))
+            .with_context(|| format!("cannot write --progress-file {}", path.display()))
     }
 
     fn finish(self, why: &str) -> ActorReport {
@@ -547,6 +592,15 @@ impl Actor {
                 return Ok(Sent::RunOver);
             }
         }
+    }
+}
+
+/// [`ActorOptions::discard_batches`]: takes every batch and ships nothing.
+struct DiscardSender;
+
+impl TransitionSender for DiscardSender {
+    fn send(&mut self, _batch: &TransitionBatch) -> Result<(), TransportError> {
+        Ok(())
     }
 }
 

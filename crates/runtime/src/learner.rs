@@ -78,6 +78,10 @@ pub struct LearnerOptions {
     /// Address to listen on instead of `distributed.listen` (port 0: any free port).
     pub listen: Option<String>,
     pub progress: bool,
+    /// Take batches into replay but never update (`iob bench transport`: what the
+    /// pipeline costs the actors, without the learning). The rate limiter then never
+    /// holds the actors back.
+    pub ingest_only: bool,
 }
 
 /// The learner's counters, part of a checkpoint.
@@ -441,6 +445,8 @@ struct Learner {
     candidate_names: Vec<String>,
     guidance: Vec<f64>,
     resumed_from: Option<u64>,
+    /// [`LearnerOptions::ingest_only`].
+    ingest_only: bool,
     /// Newest weights version this process has broadcast (a restarted learner publishes
     /// its checkpoint's weights again).
     published: u64,
@@ -585,6 +591,7 @@ impl Learner {
             candidate_names,
             guidance: Vec::new(),
             resumed_from,
+            ingest_only: options.ingest_only,
             published: 0,
             checkpointed_at: None,
             evaluated_at: None,
@@ -593,15 +600,16 @@ impl Learner {
     }
 
     /// Whether the rate limiter allows an update and replay can serve one (a learner
-    /// resumed without its replay refills it first).
+    /// resumed without its replay refills it first); never when ingesting only.
     fn may_update(&self) -> bool {
-        self.counters.limiter.can_update() && self.agent.ready_to_update()
+        !self.ingest_only && self.counters.limiter.can_update() && self.agent.ready_to_update()
     }
 
     /// Whether the rate limiter lets `n` more env steps in; always while replay cannot
-    /// serve an update yet, or a learner resumed behind its ratio would wait forever.
+    /// serve an update yet, or a learner resumed behind its ratio would wait forever;
+    /// always when ingesting only.
     fn may_insert(&self, n: usize) -> bool {
-        !self.agent.ready_to_update() || self.counters.limiter.can_insert(n)
+        self.ingest_only || !self.agent.ready_to_update() || self.counters.limiter.can_insert(n)
     }
 
     /// The next validated batch, waiting up to `wait`.

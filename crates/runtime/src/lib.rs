@@ -10,12 +10,14 @@
 //! * [`launch`]: one learner and N actors on this machine, supervised.
 //! * [`status`]: the learner's status as a table, JSON or a progress line.
 //! * [`metrics`]: what the trainer and the learner share (CSV rows, evaluation, seeds).
+//! * [`pipeline_bench`]: what shipping transitions costs the actors (`iob bench transport`).
 
 pub mod actor;
 pub mod envs;
 pub mod launch;
 pub mod learner;
 pub mod metrics;
+pub mod pipeline_bench;
 pub mod rate_limiter;
 pub mod run_dir;
 pub mod status;

@@ -90,6 +90,7 @@ fn bad_batches_are_refused_counted_and_kept_out_of_replay() {
         out: Some(out.clone()),
         listen: None,
         progress: false,
+        ingest_only: false,
     };
     let learner = std::thread::spawn(move || run_learner(&config(), &options));
     let start = Instant::now();
