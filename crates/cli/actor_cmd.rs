@@ -21,6 +21,12 @@ pub struct ActorArgs {
     /// Exit with an error after this many seconds without reaching the learner.
     #[arg(long, value_name = "SECONDS", default_value_t = 120)]
     pub give_up_after: u64,
+    /// Index of the actor within the run, for its seeds (default: assigned by the learner).
+    #[arg(long, value_name = "N")]
+    pub index: Option<u32>,
+    /// Times this actor was restarted before (seeds: a restart draws new episodes).
+    #[arg(long, value_name = "N", default_value_t = 0)]
+    pub incarnation: u32,
     /// Benchmarks only: pack batches but drop them instead of sending.
     #[arg(long, hide = true)]
     pub discard_batches: bool,
@@ -35,6 +41,8 @@ pub fn run(args: ActorArgs) -> Result<()> {
         learner: args.learner.clone(),
         id: args.id.clone(),
         give_up_after: Duration::from_secs(args.give_up_after),
+        index: args.index,
+        incarnation: args.incarnation,
         discard_batches: args.discard_batches,
         progress_file: args.progress_file.clone(),
     };

@@ -57,6 +57,12 @@ pub struct ActorOptions {
     pub id: Option<String>,
     /// Exit with an error after this long without reaching the learner.
     pub give_up_after: Duration,
+    /// Index of the actor within the run, for its seeds (default: the one the learner
+    /// assigns at registration, which depends on the order actors register in).
+    pub index: Option<u32>,
+    /// How many times this actor was restarted before, so that a restart draws new
+    /// episodes (`iob launch` counts; 0 for a first start).
+    pub incarnation: u32,
     /// Pack batches as usual but drop them instead of sending (`iob bench transport`'s
     /// baseline: the same actor, shipping nothing).
     pub discard_batches: bool,
@@ -277,13 +283,9 @@ pub fn run_actor(config: &RunConfig, options: &ActorOptions) -> Result<ActorRepo
     };
     let link = LearnerLink::connect(config, options, &info)?;
 
-    // Seeds differ per actor and per start, so restarted and parallel actors draw
-    // different episodes and actions.
-    let nonce = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|t| t.as_nanos() as u64)
-        .unwrap_or(0);
-    let seed = boundary_seed(config.run.seed ^ nonce, u64::from(link.index()) + 1);
+    let index = options.index.unwrap_or_else(|| link.index());
+    let seed = actor_seed(config.run.seed, index, options.incarnation);
+    tracing::info!(index, incarnation = options.incarnation, seed, "actor seed");
     let policy = BehaviorPolicy::new(&config.agent, obs_dim, act_dim, sources, device, seed)
         .context("cannot build Behavior-π")?;
     let envs = VecEnv::new(envs, seed).context("cannot reset the environments")?;
@@ -320,6 +322,18 @@ pub fn run_actor(config: &RunConfig, options: &ActorOptions) -> Result<ActorRepo
         },
     };
     actor.run()
+}
+
+/// Seed of an actor's environments and Behavior-π: a pure function of the run's seed, the
+/// actor's index and its incarnation, so that runs with one config start the same
+/// episodes, while parallel actors and restarts (which would otherwise replay the
+/// episodes of the previous process) draw different ones. Distinct per (index,
+/// incarnation), and salted apart from the trainer's and the evaluation's seeds.
+pub fn actor_seed(run_seed: u64, index: u32, incarnation: u32) -> u64 {
+    const ACTOR_SALT: u64 = 0xAC70_5EED;
+    // `boundary_seed` is injective in its second argument, and so is this packing.
+    let who = (u64::from(incarnation) << 32) | u64::from(index);
+    boundary_seed(run_seed ^ ACTOR_SALT, who.wrapping_add(1))
 }
 
 /// A number that differs between actor processes (time and pid; never 0, which means
@@ -607,6 +621,25 @@ impl TransitionSender for DiscardSender {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn actor_seeds_are_reproducible_and_distinct_per_actor_and_restart() {
+        assert_eq!(actor_seed(7, 1, 0), actor_seed(7, 1, 0));
+        let mut seen = std::collections::HashSet::new();
+        for index in 0..8 {
+            for incarnation in 0..8 {
+                assert!(seen.insert(actor_seed(7, index, incarnation)));
+            }
+        }
+        assert_ne!(
+            actor_seed(7, 0, 0),
+            actor_seed(8, 0, 0),
+            "the run seed counts"
+        );
+        // Not the trainer's first boundary seed, nor the first evaluation's.
+        assert_ne!(actor_seed(7, 0, 0), boundary_seed(7, 0));
+        assert_ne!(actor_seed(7, 0, 0), boundary_seed(7 ^ 0xE7A1, 0));
+    }
 
     #[test]
     fn learner_port_from_addresses() {

@@ -119,7 +119,8 @@ struct Supervisor {
 }
 
 impl Supervisor {
-    fn spawn_actor(&self, name: &str) -> Result<Child> {
+    /// Starts actor `index` (named `name`), restarted `incarnation` times before.
+    fn spawn_actor(&self, index: usize, name: &str, incarnation: u32) -> Result<Child> {
         let log = self.run.logs().join(format!("{name}.log"));
         let (out, err) = log_file(&log)?;
         Command::new(&self.exe)
@@ -130,6 +131,11 @@ impl Supervisor {
             .arg(&self.addr)
             .arg("--id")
             .arg(name)
+            // Seeds from the launch's numbering, not the order actors register in.
+            .arg("--index")
+            .arg(index.to_string())
+            .arg("--incarnation")
+            .arg(incarnation.to_string())
             .stdin(Stdio::null())
             .stdout(out)
             .stderr(err)
@@ -175,7 +181,7 @@ impl Supervisor {
             }
             self.actors[i].restarts += 1;
             tracing::warn!(actor = %name, %status, restart = self.actors[i].restarts, limit = max_restarts, "actor died; restarting it");
-            self.actors[i].child = Some(self.spawn_actor(&name)?);
+            self.actors[i].child = Some(self.spawn_actor(i, &name, self.actors[i].restarts)?);
             restarted += 1;
         }
         if restarted > 0 {
@@ -272,7 +278,7 @@ pub fn launch(config: &RunConfig, options: &LaunchOptions) -> Result<LaunchRepor
     };
     for i in 0..options.actors {
         let name = format!("actor-{i}");
-        let child = sup.spawn_actor(&name)?;
+        let child = sup.spawn_actor(i, &name, 0)?;
         sup.actors.push(ActorProc {
             name,
             child: Some(child),
