@@ -493,6 +493,69 @@ fn resume_with(transport: &str) {
     assert_eq!(report["exit"], "run over", "{report}");
 }
 
+#[test]
+fn a_killed_learner_is_restarted_by_launch_from_its_checkpoint() {
+    let _serial = serial();
+    let total = 1600;
+    let (dir, cfg, run) = setup("kill-learner", "grpc", total, "");
+    let mut launch = spawn_launch(dir.path(), &cfg, &run, "0");
+    let addr = wait_for_file(&run.join("learner.addr"), Duration::from_secs(60));
+    // Past the first checkpoint (checkpoint_every = 400).
+    let counters = run.join("checkpoints/learner.json");
+    let before = wait_for_status(&addr, Duration::from_secs(60), "a checkpoint", |s| {
+        steps(s) >= 500 && counters.is_file()
+    });
+    let victim = read_json(&run.join("processes.json"))["learner"]
+        .as_u64()
+        .unwrap()
+        .to_string();
+    assert!(
+        Command::new("kill")
+            .args(["-9", &victim])
+            .status()
+            .unwrap()
+            .success()
+    );
+    // The dead learner writes no more checkpoints: this is where the restart begins.
+    let saved = read_json(&counters)["env_steps"].as_u64().unwrap();
+    assert!(saved >= 400, "checkpoint at {saved}");
+
+    // The launcher restarts it (same address) and the counters go on from the checkpoint.
+    let resumed = wait_for_status(
+        &addr,
+        Duration::from_secs(60),
+        "the restarted learner",
+        |s| s["session_id"] != before["session_id"],
+    );
+    assert!(steps(&resumed) >= saved, "{resumed}");
+    let pid = read_json(&run.join("processes.json"))["learner"].as_u64();
+    assert!(
+        pid.is_some_and(|p| p.to_string() != victim),
+        "processes.json names the restarted learner: {pid:?}"
+    );
+    let status = launch.wait(Duration::from_secs(150));
+    let out = std::fs::read_to_string(dir.path().join("launch.out")).unwrap();
+    assert!(status.success(), "iob launch failed:\n{out}");
+    let report: Value = serde_json::from_str(out.lines().last().unwrap()).unwrap();
+    assert_eq!(report["learner_restarts"], 1, "{report}");
+    assert_eq!(report["actor_restarts"], 0, "{report}");
+    let summary = read_json(&run.join("summary.json"));
+    assert_eq!(summary["learner_restarts"], 1, "{summary}");
+    assert_eq!(
+        summary["resumed_from_step"].as_u64(),
+        Some(saved),
+        "{summary}"
+    );
+    assert!(summary["env_steps"].as_u64().unwrap() >= total, "{summary}");
+    assert_eq!(summary["interrupted"], false);
+    assert!(
+        summary["rejected_batches"].as_object().unwrap().is_empty(),
+        "{summary}"
+    );
+    let log = std::fs::read_to_string(run.join("logs/learner.log")).unwrap();
+    assert!(log.contains("resuming from checkpoint"), "{log}");
+}
+
 /// SAC on the point task, one environment: `iob train` and `iob launch` with one actor at
 /// one update per env step. Measured (2 loaded cores): both first succeed at step 3000 and
 /// reach best success 0.9 (train) and 0.7 (distributed) within 5000 steps, in ~15 s each.

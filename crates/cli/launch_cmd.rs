@@ -24,7 +24,7 @@ pub struct LaunchArgs {
     /// Seconds between status lines (0: none).
     #[arg(long, value_name = "SECONDS", default_value_t = 5.0)]
     pub status_every: f64,
-    /// Restarts allowed per actor.
+    /// Restarts allowed per actor, and for the learner (from its latest checkpoint).
     #[arg(long, value_name = "N", default_value_t = 5)]
     pub max_restarts: u32,
     /// Print the learner's summary as one JSON line at the end.
@@ -54,7 +54,7 @@ pub fn run(args: LaunchArgs) -> Result<()> {
         Some(s) => {
             let fmt = |v: Option<f64>| v.map_or("-".to_owned(), |v| format!("{v:.2}"));
             println!(
-                "{} {} on {}: {} env steps, {} updates ({:.2} per step), {:.0} steps/s, {} actor restarts",
+                "{} {} on {}: {} env steps, {} updates ({:.2} per step), {:.0} steps/s, {} actor restarts, {} learner restarts",
                 if report.interrupted {
                     "interrupted"
                 } else {
@@ -66,7 +66,8 @@ pub fn run(args: LaunchArgs) -> Result<()> {
                 s.run.updates,
                 s.updates_per_env_step,
                 s.run.env_steps_per_sec,
-                report.actor_restarts
+                report.actor_restarts,
+                report.learner_restarts
             );
             println!(
                 "evaluation: final success rate {} (mean return {}), best {}, first success at step {}",

@@ -2,9 +2,12 @@
 //!
 //! The supervisor spawns this same binary as `learner` and `actor` (so one build is the
 //! whole system), sends each process's output to `<run>/logs/<role>.log`, restarts an actor
-//! that dies (up to a limit per actor), prints a status line now and then, and on Ctrl-C /
-//! SIGTERM stops the learner with SIGTERM (it writes a final checkpoint) and then the
-//! actors. `<run>/processes.json` names the processes' ids, for operators and tests.
+//! that dies (up to a limit per actor), restarts a learner that dies from its latest
+//! checkpoint on the same address (with backoff, up to the same limit; the actors reconnect
+//! by themselves), prints a status line now and then, and on Ctrl-C / SIGTERM stops the
+//! learner with SIGTERM (it writes a final checkpoint) and then the actors.
+//! `<run>/processes.json` names the processes' ids, for operators and tests; the restarts
+//! are added to `<run>/summary.json`.
 
 use std::collections::BTreeMap;
 use std::fs::{File, OpenOptions};
@@ -18,9 +21,10 @@ use anyhow::{Context, Result, bail};
 use iob_config::{RunConfig, Transport};
 use serde::Serialize;
 
-use crate::learner::{ADDR_FILE, LearnerSummary};
+use crate::learner::{ADDR_FILE, LEARNER_STATE, LearnerSummary};
 use crate::run_dir::{RunDir, write_atomic};
 use crate::status;
+use crate::trainer::LATEST;
 
 /// How long the learner may take to start serving (building sources, binding).
 const LEARNER_START: Duration = Duration::from_secs(120);
@@ -41,7 +45,7 @@ pub struct LaunchOptions {
     pub exe: PathBuf,
     /// Print a status line this often (None: never).
     pub status_every: Option<Duration>,
-    /// Restarts allowed per actor before it is left down.
+    /// Restarts allowed per actor, and for the learner, before it is left down.
     pub max_restarts: u32,
 }
 
@@ -52,13 +56,16 @@ pub struct LaunchReport {
     /// The learner's summary (absent if it died without one).
     pub summary: Option<LearnerSummary>,
     pub actor_restarts: u32,
+    /// Times the learner died and was restarted from its checkpoint.
+    pub learner_restarts: u32,
     pub interrupted: bool,
 }
 
 #[derive(Serialize)]
 struct Processes {
     launcher: u32,
-    learner: u32,
+    /// Absent while a dead learner waits for its restart.
+    learner: Option<u32>,
     actors: BTreeMap<String, u32>,
 }
 
@@ -102,6 +109,12 @@ fn log_file(path: &Path) -> Result<(Stdio, Stdio)> {
     Ok((Stdio::from(file), Stdio::from(err)))
 }
 
+/// Pause before the learner's `n`-th restart: 1 s, doubling up to 16 s, so a learner that
+/// keeps dying does not spin, and one killed once is back quickly.
+fn learner_backoff(n: u32) -> Duration {
+    Duration::from_secs(1 << n.saturating_sub(1).min(4))
+}
+
 /// The last lines of a log, to show why a process died.
 fn tail(path: &Path, lines: usize) -> String {
     let text = std::fs::read_to_string(path).unwrap_or_default();
@@ -114,11 +127,64 @@ struct Supervisor {
     exe: PathBuf,
     config_path: PathBuf,
     addr: String,
-    learner: Child,
+    /// `None` between a learner's death and its restart.
+    learner: Option<Child>,
     actors: Vec<ActorProc>,
 }
 
+/// Starts a learner into `run`: a new one, or (`resume`) one that continues from the run's
+/// latest checkpoint. `listen`: the address to bind instead of the config's (a restarted
+/// learner must keep the address, and so the iceoryx2 services, its actors know).
+fn spawn_learner(
+    exe: &Path,
+    run: &RunDir,
+    config_path: &Path,
+    resume: bool,
+    listen: Option<&str>,
+) -> Result<Child> {
+    let log = run.logs().join("learner.log");
+    let (out, err) = log_file(&log)?;
+    let mut cmd = Command::new(exe);
+    cmd.arg("learner");
+    if resume {
+        cmd.arg("--resume").arg(run.root());
+    } else {
+        cmd.arg("--config")
+            .arg(config_path)
+            .arg("--out")
+            .arg(run.root());
+    }
+    if let Some(addr) = listen {
+        cmd.arg("--listen").arg(addr);
+    }
+    cmd.stdin(Stdio::null())
+        .stdout(out)
+        .stderr(err)
+        .spawn()
+        .with_context(|| format!("cannot start the learner ({})", exe.display()))
+}
+
 impl Supervisor {
+    /// Starts the learner again on the same address: from the latest checkpoint, or anew
+    /// into the same run folder if it died before writing one.
+    fn restart_learner(&mut self) -> Result<()> {
+        let dir = self.run.checkpoints();
+        let resume = dir.join(LATEST).is_file() && dir.join(LEARNER_STATE).is_file();
+        if !resume {
+            tracing::warn!("the learner left no checkpoint; starting it from step 0");
+        }
+        let child = spawn_learner(
+            &self.exe,
+            &self.run,
+            &self.config_path,
+            resume,
+            Some(&self.addr),
+        )?;
+        tracing::info!(pid = child.id(), resume, addr = %self.addr, "learner restarted");
+        self.learner = Some(child);
+        self.write_processes()
+    }
+
     /// Starts actor `index` (named `name`), restarted `incarnation` times before.
     fn spawn_actor(&self, index: usize, name: &str, incarnation: u32) -> Result<Child> {
         let log = self.run.logs().join(format!("{name}.log"));
@@ -146,7 +212,7 @@ impl Supervisor {
     fn write_processes(&self) -> Result<()> {
         let p = Processes {
             launcher: std::process::id(),
-            learner: self.learner.id(),
+            learner: self.learner.as_ref().map(Child::id),
             actors: self
                 .actors
                 .iter()
@@ -229,18 +295,7 @@ pub fn launch(config: &RunConfig, options: &LaunchOptions) -> Result<LaunchRepor
     let run = RunDir::create(config, options.out.as_deref())?;
     let config_path = run.root().join("config.toml");
     let learner_log = run.logs().join("learner.log");
-    let (out, err) = log_file(&learner_log)?;
-    let mut learner = Command::new(&options.exe)
-        .arg("learner")
-        .arg("--config")
-        .arg(&config_path)
-        .arg("--out")
-        .arg(run.root())
-        .stdin(Stdio::null())
-        .stdout(out)
-        .stderr(err)
-        .spawn()
-        .with_context(|| format!("cannot start the learner ({})", options.exe.display()))?;
+    let mut learner = spawn_learner(&options.exe, &run, &config_path, false, None)?;
 
     // The learner writes its bound address once it serves.
     let addr_path = run.root().join(ADDR_FILE);
@@ -273,7 +328,7 @@ pub fn launch(config: &RunConfig, options: &LaunchOptions) -> Result<LaunchRepor
         exe: options.exe.clone(),
         config_path,
         addr,
-        learner,
+        learner: Some(learner),
         actors: Vec::new(),
     };
     for i in 0..options.actors {
@@ -291,16 +346,46 @@ pub fn launch(config: &RunConfig, options: &LaunchOptions) -> Result<LaunchRepor
     let token = (!config.distributed.token.is_empty()).then_some(config.distributed.token.as_str());
     let mut last_status = Instant::now();
     let mut restarts = 0;
+    let mut learner_restarts = 0;
+    // While the learner is down: when to restart it, and how it ended.
+    let mut restart_at: Option<(Instant, ExitStatus)> = None;
     let mut interrupted = false;
     let learner_status = loop {
         if stop.load(Ordering::SeqCst) {
             interrupted = true;
             tracing::warn!("interrupted: stopping the learner (final checkpoint) and the actors");
-            terminate(&sup.learner);
-            break wait_or_kill(&mut sup.learner, LEARNER_STOP);
+            match sup.learner.as_mut() {
+                Some(learner) => {
+                    terminate(learner);
+                    break wait_or_kill(learner, LEARNER_STOP);
+                }
+                // Down and not back yet: its last checkpoint is what the run keeps.
+                None => break restart_at.map(|(_, status)| status),
+            }
         }
-        if let Ok(Some(status)) = sup.learner.try_wait() {
-            break Some(status);
+        if let Some(learner) = sup.learner.as_mut()
+            && let Ok(Some(status)) = learner.try_wait()
+        {
+            // A clean exit is the end of the run; anything else is a death (not shutdown:
+            // that is handled above and never reaches here).
+            if status.success() || learner_restarts >= options.max_restarts {
+                if !status.success() {
+                    tracing::error!(%status, limit = options.max_restarts, log = %learner_log.display(), "the learner died too often; giving up");
+                }
+                break Some(status);
+            }
+            learner_restarts += 1;
+            let delay = learner_backoff(learner_restarts);
+            tracing::warn!(%status, restart = learner_restarts, limit = options.max_restarts, in_secs = delay.as_secs(), log = %learner_log.display(), "the learner died; restarting it from its latest checkpoint");
+            sup.learner = None;
+            sup.write_processes()?;
+            restart_at = Some((Instant::now() + delay, status));
+        }
+        if let Some((at, _)) = restart_at
+            && Instant::now() >= at
+        {
+            restart_at = None;
+            sup.restart_learner()?;
         }
         restarts += sup.supervise_actors(options.max_restarts)?;
         if let Some(every) = options.status_every
@@ -321,6 +406,7 @@ pub fn launch(config: &RunConfig, options: &LaunchOptions) -> Result<LaunchRepor
     });
 
     let run_dir = sup.run.root().to_owned();
+    record_restarts(&run_dir, restarts, learner_restarts);
     let summary: Option<LearnerSummary> = std::fs::read(run_dir.join("summary.json"))
         .ok()
         .and_then(|b| serde_json::from_slice(&b).ok());
@@ -340,6 +426,27 @@ pub fn launch(config: &RunConfig, options: &LaunchOptions) -> Result<LaunchRepor
         run_dir,
         summary,
         actor_restarts: restarts,
+        learner_restarts,
         interrupted,
     })
+}
+
+/// Adds the supervisor's restart counts to the learner's `summary.json` (if it wrote one),
+/// so that the run folder tells how bumpy the run was.
+fn record_restarts(run_dir: &Path, actor_restarts: u32, learner_restarts: u32) {
+    let path = run_dir.join("summary.json");
+    let Some(serde_json::Value::Object(mut summary)) = std::fs::read(&path)
+        .ok()
+        .and_then(|b| serde_json::from_slice(&b).ok())
+    else {
+        return;
+    };
+    summary.insert("actor_restarts".into(), actor_restarts.into());
+    summary.insert("learner_restarts".into(), learner_restarts.into());
+    let written = serde_json::to_vec_pretty(&summary)
+        .map_err(anyhow::Error::from)
+        .and_then(|b| write_atomic(&path, &b));
+    if let Err(e) = written {
+        tracing::warn!(error = %e, path = %path.display(), "cannot add the restarts to the summary");
+    }
 }
