@@ -221,8 +221,9 @@ pub enum SourceConfig {
 fn default_scripted_sigma() -> f64 {
     0.5
 }
+/// See `iob_metaworld::policies::DEFAULT_ATANH_CLIP` for why 0.9.
 fn default_scripted_clip() -> f64 {
-    0.995
+    0.9
 }
 
 /// Transport used for transitions and weights between actors and the learner.

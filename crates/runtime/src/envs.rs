@@ -43,3 +43,18 @@ pub fn make_sources(
     iob_agent::build_sources(&config.sources, obs_dim, act_dim, device, &mut lookup)
         .context("cannot build the source policies")
 }
+
+#[cfg(test)]
+mod tests {
+    use iob_config::{RunConfig, SourceConfig};
+
+    #[test]
+    fn the_configs_default_clip_is_the_metaworld_wrappers() {
+        let text = "[[sources]]\nkind = \"scripted\"\ntask = \"push-v3\"\n";
+        let config = RunConfig::parse(text, std::path::Path::new("test.toml")).unwrap();
+        let SourceConfig::Scripted { clip, .. } = &config.sources[0] else {
+            panic!("expected a scripted source");
+        };
+        assert_eq!(*clip, iob_metaworld::policies::DEFAULT_ATANH_CLIP);
+    }
+}

@@ -37,7 +37,7 @@ pub fn oracle(obs: &[f64]) -> Vec<f64> {
 }
 
 pub fn oracle_source() -> Box<dyn SourcePolicy> {
-    Box::new(ScriptedSource::new("oracle", 4, 2, 0.3, 0.995, Box::new(oracle)).unwrap())
+    Box::new(ScriptedSource::new("oracle", 4, 2, 0.3, 0.9, Box::new(oracle)).unwrap())
 }
 
 pub fn sources_for(algorithm: Algorithm) -> Vec<Box<dyn SourcePolicy>> {

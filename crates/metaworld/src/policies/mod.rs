@@ -103,9 +103,15 @@ pub struct UnknownPolicy {
     pub task: String,
 }
 
-/// Default for [`GaussianSource`]'s clip `c`: atanh(0.995) ≈ 2.99, so a saturated
-/// scripted action becomes a mean that tanh maps back to ±0.995.
-pub const DEFAULT_ATANH_CLIP: f64 = 0.995;
+/// Default for [`GaussianSource`]'s clip `c`: atanh(0.9) ≈ 1.47, so a saturated scripted
+/// action becomes a mean that tanh maps back to ±0.9.
+///
+/// Why not closer to 1: the guidance score of eq. 6 subtracts α log π(a|s), and the tanh
+/// Jacobian makes log π of a sample around a saturated mean large. With σ = 0.5 the mean
+/// per-dimension log π of such samples is 3.9 at c = 0.995 but 1.0 at c = 0.9. On
+/// push-back-v3 (reach/push/pick-place sources, α ≈ 0.5 at 4.5k steps) push and pick-place
+/// won the guidance on 0.0% of states at c = 0.995 and on 3.7% and 1.7% at c = 0.9.
+pub const DEFAULT_ATANH_CLIP: f64 = 0.9;
 
 /// A pre-tanh diagonal Gaussian: `u ~ N(mean, exp(log_std)²)`, action `tanh(u)`.
 #[derive(Debug, Clone, Copy, PartialEq)]
