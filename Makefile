@@ -6,7 +6,7 @@ SHELL := /bin/bash
 CARGO ?= cargo
 IOB := target/release/iob
 
-.PHONY: setup build run test lint parity parity-reference bench bench-env clean-cache help
+.PHONY: setup build run test lint parity parity-reference bench bench-env curve clean-cache help
 
 help:
 	@echo "make run     train IOB with a learner and 2 actors (configs/quickstart.toml)"
@@ -16,6 +16,7 @@ help:
 	@echo "make parity-reference  success rates vs Python Meta-World on its pinned MuJoCo 3.3.0"
 	@echo "make bench   the benchmarks (env, learner, transport); they print figures"
 	@echo "make bench-env  env speed table: Rust vs Python Meta-World vs bare physics, all tasks"
+	@echo "make curve   SAC vs IOB learning curve on push-back-v3 (2 seeds, about an hour on 2 cores)"
 
 setup:
 	@bash deploy/setup.sh
@@ -48,6 +49,9 @@ bench: build
 
 bench-env: build
 	"$$(bash deploy/setup.sh --print-python)" tests/parity/bench_env.py --iob $(IOB) --rounds 3
+
+curve: build
+	bash deploy/curve.sh $(SEEDS)
 
 clean-cache:
 	@echo "removing $${IOB_CACHE_DIR:-$$HOME/.cache/iob}"; rm -rf "$${IOB_CACHE_DIR:-$$HOME/.cache/iob}"

@@ -20,6 +20,9 @@ pub struct TrainArgs {
     /// Override run.total_env_steps.
     #[arg(long, value_name = "N")]
     pub steps: Option<u64>,
+    /// Override run.seed.
+    #[arg(long, value_name = "N")]
+    pub seed: Option<u64>,
     /// Do not draw a progress bar.
     #[arg(long)]
     pub no_progress: bool,
@@ -36,8 +39,8 @@ pub fn run(args: TrainArgs) -> Result<()> {
     let summary = match (&args.config, &args.resume) {
         (_, Some(dir)) => {
             anyhow::ensure!(
-                args.steps.is_none(),
-                "--steps cannot change a resumed run; edit its config.toml"
+                args.steps.is_none() && args.seed.is_none(),
+                "--steps and --seed cannot change a resumed run; edit its config.toml"
             );
             resume(dir, &options)?
         }
@@ -45,6 +48,9 @@ pub fn run(args: TrainArgs) -> Result<()> {
             let mut config = RunConfig::load(path)?;
             if let Some(steps) = args.steps {
                 config.run.total_env_steps = steps;
+            }
+            if let Some(seed) = args.seed {
+                config.run.seed = seed;
             }
             train(&config, &options)
                 .with_context(|| format!("training with {} failed", path.display()))?
