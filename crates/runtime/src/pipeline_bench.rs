@@ -15,8 +15,9 @@
 //!
 //! The actors write their step counts with wall-clock stamps to progress files; after a
 //! warm-up the benchmark reads them twice, `seconds` apart, and sums the actors' steps per
-//! second. Arms run in turn, `repeats` times over (so that a change in the machine's load
-//! reaches all of them alike), and each arm's figure is the median of its repeats. Every
+//! second. Arms run in turn, `repeats` times over, each round starting one arm further on
+//! (so that a change in the machine's load, or a position in the round, favours none of
+//! them), and each arm's figure is the median of its repeats. Every
 //! arm gets its own run folder, run name and ephemeral port, so its iceoryx2 services and
 //! port clash with no other run on the machine.
 
@@ -84,6 +85,8 @@ pub struct ArmRun {
     pub repeat: usize,
     /// All actors together.
     pub env_steps_per_sec: f64,
+    /// Each actor's share.
+    pub actor_env_steps_per_sec: Vec<f64>,
     /// Transitions the learner took in per second over the same window (0 for the
     /// baseline, which ships nothing).
     pub learner_transitions_per_sec: f64,
@@ -137,7 +140,8 @@ pub fn bench_pipeline(
     let arms = [Arm::Baseline, Arm::Iceoryx2, Arm::Grpc];
     let mut runs = Vec::new();
     for repeat in 0..options.repeats {
-        for arm in arms {
+        for k in 0..arms.len() {
+            let arm = arms[(repeat + k) % arms.len()];
             let dir = work_dir.join(format!("{}-{repeat}", arm.name()));
             let run = run_arm(config, options, arm, repeat, &dir).with_context(|| {
                 format!(
@@ -441,7 +445,7 @@ fn run_arm(
     procs.stop();
 
     // Each actor's own stamps: its steps over the time between its two writes.
-    let env_steps_per_sec = p0
+    let actor_env_steps_per_sec: Vec<f64> = p0
         .iter()
         .zip(&p1)
         .map(|(a, b)| {
@@ -452,12 +456,13 @@ fn run_arm(
                 0.0
             }
         })
-        .sum();
+        .collect();
     let learner_secs = l1.1.duration_since(l0.1).as_secs_f64();
     Ok(ArmRun {
         arm,
         repeat,
-        env_steps_per_sec,
+        env_steps_per_sec: actor_env_steps_per_sec.iter().sum(),
+        actor_env_steps_per_sec,
         learner_transitions_per_sec: (l1.0 - l0.0) as f64 / learner_secs.max(1e-9),
     })
 }

@@ -2,6 +2,7 @@
 //! transport takes them to one receiving thread (the learner's position). No
 //! environment stepping: this measures the transport alone.
 
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{Arc, Barrier};
 use std::time::{Duration, Instant};
 
@@ -170,9 +171,14 @@ pub fn bench_transport(config: &BenchConfig) -> Result<BenchReport, TransportErr
     };
 
     let barrier = Arc::new(Barrier::new(actors + 1));
+    // Senders done (successfully or not), and the receiver's word that they may close:
+    // an iceoryx2 sample lives in its publisher's memory, so a sender that went away
+    // before the receiver took its last batches would take those batches with it.
+    let done = Arc::new(AtomicUsize::new(0));
+    let release = Arc::new(AtomicBool::new(false));
     let mut threads = Vec::new();
     for a in 0..actors {
-        let barrier = barrier.clone();
+        let (barrier, done, release) = (barrier.clone(), done.clone(), release.clone());
         let make_sender = make_sender.clone();
         let shape = config.shape;
         let count = config.batch_transitions;
@@ -181,12 +187,18 @@ pub fn bench_transport(config: &BenchConfig) -> Result<BenchReport, TransportErr
             let sender = make_sender(&id);
             // Meet the others even on failure, so the receiver is never left waiting.
             barrier.wait();
-            let mut sender = sender?;
-            let batch = synthetic_batch(&id, shape, count, a as u64);
-            for _ in 0..per_actor {
-                sender.send(&batch)?;
+            let result = sender.map(|mut sender| {
+                let batch = synthetic_batch(&id, shape, count, a as u64);
+                let sent = (0..per_actor)
+                    .try_for_each(|_| sender.send(&batch))
+                    .and_then(|()| sender.flush());
+                (sent, sender)
+            });
+            done.fetch_add(1, Ordering::SeqCst);
+            while !release.load(Ordering::SeqCst) {
+                std::thread::sleep(Duration::from_millis(1));
             }
-            sender.flush()
+            result.and_then(|(sent, _sender)| sent)
         }));
     }
     barrier.wait();
@@ -202,7 +214,8 @@ pub fn bench_transport(config: &BenchConfig) -> Result<BenchReport, TransportErr
                     start = Instant::now();
                 }
             }
-            None if threads.iter().all(|t| t.is_finished())
+            // Every sender finished and kept its batches available: nothing more comes.
+            None if done.load(Ordering::SeqCst) == actors
                 || last_progress.elapsed() > Duration::from_secs(30) =>
             {
                 break;
@@ -211,6 +224,7 @@ pub fn bench_transport(config: &BenchConfig) -> Result<BenchReport, TransportErr
         }
     }
     let elapsed = start.elapsed().as_secs_f64();
+    release.store(true, Ordering::SeqCst);
     for t in threads {
         t.join()
             .map_err(|_| TransportError::Closed("a bench actor thread panicked".into()))??;
