@@ -148,6 +148,40 @@ impl Delivered {
     }
 }
 
+/// Where a checkpoint is written before it replaces [`LATEST`] and [`LEARNER_STATE`].
+const NEXT_CHECKPOINT: &str = "next.safetensors";
+const NEXT_STATE: &str = "learner.next.json";
+
+/// The counters that belong to the agent checkpoint just loaded from `dir`: those in
+/// [`LEARNER_STATE`], or, if the learner died between moving the new checkpoint's two
+/// files into place, those it had yet to move ([`NEXT_STATE`]).
+fn read_counters(dir: &Path, agent: &Agent) -> Result<LearnerCounters> {
+    let read = |name: &str| -> Result<LearnerCounters> {
+        let path = dir.join(name);
+        let text = std::fs::read_to_string(&path)
+            .with_context(|| format!("the checkpoint has no {} beside it", path.display()))?;
+        let counters: LearnerCounters = serde_json::from_str(&text)
+            .with_context(|| format!("{} is corrupt", path.display()))?;
+        anyhow::ensure!(
+            counters.env_steps == agent.env_steps() && counters.updates == agent.updates(),
+            "{} (step {}, update {}) does not belong to the checkpoint (step {}, update {})",
+            path.display(),
+            counters.env_steps,
+            counters.updates,
+            agent.env_steps(),
+            agent.updates()
+        );
+        Ok(counters)
+    };
+    read(LEARNER_STATE).or_else(|e| {
+        read(NEXT_STATE).map_err(|_| e).inspect(|_| {
+            tracing::warn!(
+                "the last checkpoint was cut short; using its counters from {NEXT_STATE}"
+            )
+        })
+    })
+}
+
 /// `summary.json` of a distributed run: the trainer's summary plus the deployment.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct LearnerSummary {
@@ -494,21 +528,7 @@ impl Learner {
             agent
                 .load_checkpoint(&path)
                 .with_context(|| format!("cannot resume from {}", path.display()))?;
-            let state_path = run.checkpoints().join(LEARNER_STATE);
-            let text = std::fs::read_to_string(&state_path).with_context(|| {
-                format!("the checkpoint has no {} beside it", state_path.display())
-            })?;
-            counters = serde_json::from_str(&text)
-                .with_context(|| format!("{} is corrupt", state_path.display()))?;
-            anyhow::ensure!(
-                counters.env_steps == agent.env_steps() && counters.updates == agent.updates(),
-                "{} (step {}, update {}) does not belong to the checkpoint (step {}, update {})",
-                state_path.display(),
-                counters.env_steps,
-                counters.updates,
-                agent.env_steps(),
-                agent.updates()
-            );
+            counters = read_counters(&run.checkpoints(), &agent)?;
             counters.limiter = counters
                 .limiter
                 .clone()
@@ -944,17 +964,25 @@ impl Learner {
         Ok(r)
     }
 
-    /// Writes the agent's checkpoint, then the learner's counters (last, so a crash in
-    /// between leaves a pair that `--resume` refuses rather than a silent mismatch).
+    /// Writes the agent's checkpoint and the learner's counters beside the current pair,
+    /// then moves both into place. A learner killed at any point (`iob launch` then
+    /// resumes it) leaves a pair that `--resume` can use: the old one, or the new one with
+    /// its counters still in [`NEXT_STATE`] (see [`read_counters`]).
     fn checkpoint(&mut self) -> Result<()> {
         let dir = self.run.checkpoints();
         let path = dir.join(LATEST);
+        let next = dir.join(NEXT_CHECKPOINT);
         self.agent
-            .save_checkpoint(&path, self.config.run.checkpoint_replay)
-            .with_context(|| format!("cannot write checkpoint {}", path.display()))?;
+            .save_checkpoint(&next, self.config.run.checkpoint_replay)
+            .with_context(|| format!("cannot write checkpoint {}", next.display()))?;
         self.counters.updates = self.agent.updates();
         let state = serde_json::to_vec_pretty(&self.counters)?;
-        write_atomic(&dir.join(LEARNER_STATE), &state)?;
+        let next_state = dir.join(NEXT_STATE);
+        write_atomic(&next_state, &state)?;
+        for (from, to) in [(&next, &path), (&next_state, &dir.join(LEARNER_STATE))] {
+            std::fs::rename(from, to)
+                .with_context(|| format!("cannot move {} to {}", from.display(), to.display()))?;
+        }
         self.checkpointed_at = Some((self.counters.env_steps, self.counters.updates));
         tracing::info!(env_step = self.counters.env_steps, updates = self.counters.updates, path = %path.display(), "checkpoint");
         Ok(())
@@ -997,6 +1025,40 @@ mod tests {
             assert!(d.first_time(&batch("a", instance, 1)));
         }
         assert_eq!(d.0["a"].len(), INSTANCES_PER_ACTOR);
+    }
+
+    #[test]
+    fn a_checkpoint_cut_short_resumes_with_the_counters_it_had_yet_to_move() {
+        let config = RunConfig::parse(
+            "[env]\ntask = \"point-reach\"\n[agent]\nalgorithm = \"sac\"\nactor_hidden = [4]\ncritic_hidden = [4]\n",
+            Path::new("t.toml"),
+        )
+        .unwrap();
+        let env = make_env("point-reach").unwrap();
+        let device = iob_agent::parse_device("cpu").unwrap();
+        let (obs, act) = (env.obs_dim(), env.action_dim());
+        let agent = Agent::new(&config.agent, obs, act, Vec::new(), device, 0).unwrap();
+        let counters = |env_steps| LearnerCounters {
+            env_steps,
+            updates: 0,
+            episodes: 0,
+            weights_version: 1,
+            limiter: RateLimiter::new(1.0, 0.1),
+            eval: EvalRecord::default(),
+            delivered: Delivered::default(),
+            duplicates_dropped: 0,
+        };
+        let dir = tempfile::tempdir().unwrap();
+        let write = |name: &str, c: &LearnerCounters| {
+            std::fs::write(dir.path().join(name), serde_json::to_vec(c).unwrap()).unwrap()
+        };
+        // The old pair's counters beside the new agent checkpoint: refused.
+        write(LEARNER_STATE, &counters(500));
+        let err = read_counters(dir.path(), &agent).unwrap_err();
+        assert!(format!("{err:#}").contains("does not belong"), "{err:#}");
+        // With the new counters not yet moved into place: those.
+        write(NEXT_STATE, &counters(0));
+        assert_eq!(read_counters(dir.path(), &agent).unwrap(), counters(0));
     }
 
     #[test]
