@@ -27,6 +27,9 @@ use crate::run_dir::{CsvLog, RunDir, write_atomic};
 pub const LATEST: &str = "latest.safetensors";
 /// The trainer's own counters, saved beside each checkpoint.
 const TRAINER_STATE: &str = "trainer.json";
+/// Where a checkpoint is written before it replaces [`LATEST`] and [`TRAINER_STATE`].
+const NEXT_CHECKPOINT: &str = "next.safetensors";
+const NEXT_STATE: &str = "trainer.next.json";
 
 /// What `iob train` was asked to do.
 #[derive(Debug, Clone, Default)]
@@ -90,6 +93,34 @@ pub fn resume(run_dir: &Path, options: &TrainOptions) -> Result<TrainSummary> {
     Trainer::new(config, run, Some(checkpoint))?.run(options)
 }
 
+/// The counters that belong to the agent checkpoint just loaded from `dir`: those in
+/// [`TRAINER_STATE`], or, if the trainer died between moving the new checkpoint's two
+/// files into place, those it had yet to move ([`NEXT_STATE`]).
+fn read_state(dir: &Path, agent: &Agent) -> Result<TrainerState> {
+    let read = |name: &str| -> Result<TrainerState> {
+        let path = dir.join(name);
+        let text = std::fs::read_to_string(&path)
+            .with_context(|| format!("the checkpoint has no {} beside it", path.display()))?;
+        let state: TrainerState = serde_json::from_str(&text)
+            .with_context(|| format!("{} is corrupt", path.display()))?;
+        anyhow::ensure!(
+            state.env_steps == agent.env_steps(),
+            "{} (step {}) does not belong to the checkpoint (step {})",
+            path.display(),
+            state.env_steps,
+            agent.env_steps()
+        );
+        Ok(state)
+    };
+    read(TRAINER_STATE).or_else(|e| {
+        read(NEXT_STATE).map_err(|_| e).inspect(|_| {
+            tracing::warn!(
+                "the last checkpoint was cut short; using its counters from {NEXT_STATE}"
+            )
+        })
+    })
+}
+
 struct Trainer {
     config: RunConfig,
     run: RunDir,
@@ -132,15 +163,7 @@ impl Trainer {
             agent
                 .load_checkpoint(path)
                 .with_context(|| format!("cannot resume from {}", path.display()))?;
-            let text = std::fs::read_to_string(run.checkpoints().join(TRAINER_STATE))
-                .context("the checkpoint has no trainer.json beside it")?;
-            state = serde_json::from_str(&text).context("trainer.json is corrupt")?;
-            anyhow::ensure!(
-                state.env_steps == agent.env_steps(),
-                "trainer.json (step {}) does not belong to the checkpoint (step {})",
-                state.env_steps,
-                agent.env_steps()
-            );
+            state = read_state(&run.checkpoints(), &agent)?;
         }
         let envs = VecEnv::new(envs, boundary_seed(config.run.seed, state.env_steps))?;
         let eval_env = make_env(&config.env.task)?;
@@ -326,18 +349,55 @@ impl Trainer {
         Ok(r)
     }
 
-    /// Writes the agent's checkpoint and the trainer's counters; the counters go last, so a
-    /// crash in between leaves a pair that `resume` refuses rather than a silent mismatch.
+    /// Writes the agent's checkpoint and the trainer's counters beside the current pair,
+    /// then moves both into place, so a crash at any point leaves a pair that `resume` can
+    /// use: the old one, or the new one with its counters still in [`NEXT_STATE`].
     fn checkpoint(&mut self) -> Result<()> {
         let dir = self.run.checkpoints();
         let path = dir.join(LATEST);
+        let next = dir.join(NEXT_CHECKPOINT);
         self.agent
-            .save_checkpoint(&path, self.config.run.checkpoint_replay)
-            .with_context(|| format!("cannot write checkpoint {}", path.display()))?;
+            .save_checkpoint(&next, self.config.run.checkpoint_replay)
+            .with_context(|| format!("cannot write checkpoint {}", next.display()))?;
         let state = serde_json::to_vec_pretty(&self.state)?;
-        write_atomic(&dir.join(TRAINER_STATE), &state)?;
+        let next_state = dir.join(NEXT_STATE);
+        write_atomic(&next_state, &state)?;
+        for (from, to) in [(&next, &path), (&next_state, &dir.join(TRAINER_STATE))] {
+            std::fs::rename(from, to)
+                .with_context(|| format!("cannot move {} to {}", from.display(), to.display()))?;
+        }
         self.checkpointed_at = Some(self.state.env_steps);
         tracing::info!(env_step = self.state.env_steps, path = %path.display(), "checkpoint");
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_checkpoint_cut_short_between_its_two_files_still_resumes() {
+        let config = RunConfig::parse(
+            "[env]\ntask = \"point-reach\"\n[agent]\nalgorithm = \"sac\"\nactor_hidden = [8]\ncritic_hidden = [8]\n",
+            Path::new("test.toml"),
+        )
+        .unwrap();
+        let agent = Agent::new(&config.agent, 4, 2, Vec::new(), tch::Device::Cpu, 0).unwrap();
+        let state = |env_steps| TrainerState {
+            env_steps,
+            ..TrainerState::default()
+        };
+        let dir = tempfile::tempdir().unwrap();
+        let write = |name: &str, s: &TrainerState| {
+            std::fs::write(dir.path().join(name), serde_json::to_vec(s).unwrap()).unwrap()
+        };
+        // The old pair's counters beside the new agent checkpoint: refused.
+        write(TRAINER_STATE, &state(500));
+        let err = read_state(dir.path(), &agent).unwrap_err();
+        assert!(format!("{err:#}").contains("does not belong"), "{err:#}");
+        // With the new counters not yet moved into place: those.
+        write(NEXT_STATE, &state(0));
+        assert_eq!(read_state(dir.path(), &agent).unwrap(), state(0));
     }
 }
