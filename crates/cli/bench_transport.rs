@@ -144,8 +144,9 @@ pub fn run_transport(args: TransportBenchArgs) -> Result<()> {
 fn print_pipeline(out: &mut impl Write, p: &PipelineReport) -> Result<()> {
     writeln!(
         out,
-        "pipeline: {} actor processes on {} ({} env{} each, batches of {}), {} s timed after {} s, median of {}",
+        "pipeline: {} actor process{} on {} ({} env{} each, batches of {}), {} s timed after {} s, median of {}",
         p.actors,
+        if p.actors == 1 { "" } else { "es" },
         p.task,
         p.envs_per_actor,
         if p.envs_per_actor == 1 { "" } else { "s" },

@@ -123,6 +123,18 @@ pub fn bench_pipeline(
 ) -> Result<PipelineReport> {
     anyhow::ensure!(options.actors >= 1, "--actors must be at least 1");
     anyhow::ensure!(options.repeats >= 1, "--repeats must be at least 1");
+    // The iceoryx2 services' publisher limit, as the learner opens them.
+    let shape = iob_transport::Shape {
+        obs_dim: 1,
+        action_dim: 1,
+        num_sources: 0,
+    };
+    let room = iob_transport::iceoryx::IceoryxConfig::new("", shape, 1).max_actors;
+    anyhow::ensure!(
+        options.actors <= room,
+        "--actors {}: the iceoryx2 transport has room for {room} actors",
+        options.actors
+    );
     anyhow::ensure!(!options.window.is_zero(), "--seconds must be positive");
     let (work_dir, temporary) = match &options.work_dir {
         Some(dir) => (dir.clone(), false),
