@@ -45,6 +45,11 @@ const STATUS_EVERY: Duration = Duration::from_millis(500);
 const SEND_WAIT: Duration = Duration::from_secs(1);
 /// How long a new actor waits for the learner's first weights before acting without.
 const FIRST_WEIGHTS_WAIT: Duration = Duration::from_secs(10);
+/// Over iceoryx2, a batch goes out without asking the learner's session first only if the
+/// learner answered this recently (see `send`); far below any learner's restart time.
+const SESSION_CHECK_MAX_AGE: Duration = Duration::from_millis(100);
+/// How often the actor looks for newly broadcast weights.
+const WEIGHTS_CHECK_EVERY: Duration = Duration::from_millis(5);
 /// How often the actor rewrites its `--progress-file`.
 const PROGRESS_EVERY: Duration = Duration::from_millis(100);
 
@@ -376,6 +381,7 @@ impl Actor {
         let started = Instant::now();
         let mut last_log = Instant::now();
         let mut last_progress = Instant::now();
+        let mut weights_checked = Instant::now();
         loop {
             if stop.load(Ordering::SeqCst) {
                 return Ok(self.finish("interrupted"));
@@ -383,7 +389,12 @@ impl Actor {
             if self.view.over {
                 return Ok(self.finish("run over"));
             }
-            self.take_weights()?;
+            // Looking for new weights at every env step costs an iceoryx2 receive (a scan
+            // of the service's publishers) per step; weights change every few updates.
+            if weights_checked.elapsed() >= WEIGHTS_CHECK_EVERY {
+                self.take_weights()?;
+                weights_checked = Instant::now();
+            }
             let obs = self.envs.observations().to_vec();
             let acts = self
                 .policy
@@ -567,10 +578,15 @@ impl Actor {
             if stop.load(Ordering::SeqCst) {
                 return Ok(Sent::Stopped);
             }
-            // Shared memory cannot tell a restarted learner from the old one: ask first
-            // (re-registering if the session changed), or the new learner would turn the
-            // batch away as from an unknown actor.
-            if self.link.transport == Transport::Iceoryx2 && !self.poll_status(false)? {
+            // Shared memory cannot tell a restarted learner from the old one: unless the
+            // learner answered within SESSION_CHECK_MAX_AGE, ask first (re-registering if
+            // the session changed), or a new learner would turn the batch away as from an
+            // unknown actor. A learner cannot die and come back within that age (its start
+            // alone takes seconds), and asking before every batch cost 10% of the env steps.
+            if self.link.transport == Transport::Iceoryx2
+                && self.view.reachable_at.elapsed() >= SESSION_CHECK_MAX_AGE
+                && !self.poll_status(false)?
+            {
                 std::thread::sleep(Duration::from_millis(200));
                 continue;
             }

@@ -611,8 +611,9 @@ impl TransitionReceiver for IceoryxTransitionReceiver {
         &mut self,
         timeout: Duration,
     ) -> Result<Option<TransitionBatch>, TransportError> {
-        // Polling with a growing pause: iceoryx2 samples carry no wake-up, and a pause
-        // capped at 200 µs costs nothing next to a 1000-transition batch.
+        // Polling with a growing pause: iceoryx2 samples carry no wake-up. The cap is
+        // 1 ms: an idle learner that woke every 200 µs took the actors' cores from them
+        // (on 2 cores), and 1 ms is nothing next to the time an actor takes to fill a batch.
         let start = Instant::now();
         let mut pause = Duration::from_micros(5);
         loop {
@@ -624,7 +625,7 @@ impl TransitionReceiver for IceoryxTransitionReceiver {
                 return Ok(None);
             }
             std::thread::sleep(pause.min(timeout - elapsed));
-            pause = (pause * 2).min(Duration::from_micros(200));
+            pause = (pause * 2).min(Duration::from_millis(1));
         }
     }
 }
