@@ -186,6 +186,17 @@ fn steps(s: &Value) -> u64 {
     s["env_steps"].as_u64().unwrap()
 }
 
+/// Runs `cmd` to the end; it must succeed and print one JSON value on stdout.
+fn json_output(cmd: &mut Command) -> Value {
+    let out = cmd.output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
 fn read_json(path: &Path) -> Value {
     serde_json::from_slice(
         &std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display())),
@@ -595,40 +606,28 @@ fn one_actor_at_ratio_one_learns_the_point_task_like_iob_train() {
     let dir = tempfile::tempdir().unwrap();
     let cfg = dir.path().join("eq.toml");
     std::fs::write(&cfg, EQUIVALENCE).unwrap();
-    let train = iob()
-        .args(["train", "--no-progress", "--json", "--config"])
-        .arg(&cfg)
-        .arg("--out")
-        .arg(dir.path().join("train"))
-        .output()
-        .unwrap();
-    assert!(
-        train.status.success(),
-        "{}",
-        String::from_utf8_lossy(&train.stderr)
+    let train = json_output(
+        iob()
+            .args(["train", "--no-progress", "--json", "--config"])
+            .arg(&cfg)
+            .arg("--out")
+            .arg(dir.path().join("train")),
     );
-    let train: Value = serde_json::from_slice(&train.stdout).unwrap();
-    let launch = iob()
-        .args([
-            "launch",
-            "--actors",
-            "1",
-            "--status-every",
-            "0",
-            "--json",
-            "--config",
-        ])
-        .arg(&cfg)
-        .arg("--out")
-        .arg(dir.path().join("dist"))
-        .output()
-        .unwrap();
-    assert!(
-        launch.status.success(),
-        "{}",
-        String::from_utf8_lossy(&launch.stderr)
+    let report = json_output(
+        iob()
+            .args([
+                "launch",
+                "--actors",
+                "1",
+                "--status-every",
+                "0",
+                "--json",
+                "--config",
+            ])
+            .arg(&cfg)
+            .arg("--out")
+            .arg(dir.path().join("dist")),
     );
-    let report: Value = serde_json::from_slice(&launch.stdout).unwrap();
     let dist = &report["summary"];
     let ratio = dist["updates_per_env_step"].as_f64().unwrap();
     assert!((ratio - 1.0).abs() < 0.01, "{dist}");

@@ -45,7 +45,7 @@ use serde::{Deserialize, Serialize};
 use crate::envs::{make_env, make_sources};
 use crate::metrics::{EvalRecord, MetricsWindow, candidate_columns, crossed, progress_bar};
 use crate::rate_limiter::RateLimiter;
-use crate::run_dir::{CsvLog, RunDir, write_atomic};
+use crate::run_dir::{CsvLog, RunDir, read_checkpoint_state, write_atomic, write_checkpoint};
 use crate::trainer::{LATEST, TrainSummary};
 
 /// The learner's counters, saved beside each checkpoint.
@@ -148,37 +148,18 @@ impl Delivered {
     }
 }
 
-/// Where a checkpoint is written before it replaces [`LATEST`] and [`LEARNER_STATE`].
-const NEXT_CHECKPOINT: &str = "next.safetensors";
-const NEXT_STATE: &str = "learner.next.json";
-
-/// The counters that belong to the agent checkpoint just loaded from `dir`: those in
-/// [`LEARNER_STATE`], or, if the learner died between moving the new checkpoint's two
-/// files into place, those it had yet to move ([`NEXT_STATE`]).
+/// The counters that belong to the agent checkpoint just loaded from `dir`.
 fn read_counters(dir: &Path, agent: &Agent) -> Result<LearnerCounters> {
-    let read = |name: &str| -> Result<LearnerCounters> {
-        let path = dir.join(name);
-        let text = std::fs::read_to_string(&path)
-            .with_context(|| format!("the checkpoint has no {} beside it", path.display()))?;
-        let counters: LearnerCounters = serde_json::from_str(&text)
-            .with_context(|| format!("{} is corrupt", path.display()))?;
+    read_checkpoint_state(dir, LEARNER_STATE, |c: &LearnerCounters| {
         anyhow::ensure!(
-            counters.env_steps == agent.env_steps() && counters.updates == agent.updates(),
-            "{} (step {}, update {}) does not belong to the checkpoint (step {}, update {})",
-            path.display(),
-            counters.env_steps,
-            counters.updates,
+            c.env_steps == agent.env_steps() && c.updates == agent.updates(),
+            "step {}, update {} there, but step {}, update {} in the checkpoint",
+            c.env_steps,
+            c.updates,
             agent.env_steps(),
             agent.updates()
         );
-        Ok(counters)
-    };
-    read(LEARNER_STATE).or_else(|e| {
-        read(NEXT_STATE).map_err(|_| e).inspect(|_| {
-            tracing::warn!(
-                "the last checkpoint was cut short; using its counters from {NEXT_STATE}"
-            )
-        })
+        Ok(())
     })
 }
 
@@ -964,25 +945,19 @@ impl Learner {
         Ok(r)
     }
 
-    /// Writes the agent's checkpoint and the learner's counters beside the current pair,
-    /// then moves both into place. A learner killed at any point (`iob launch` then
-    /// resumes it) leaves a pair that `--resume` can use: the old one, or the new one with
-    /// its counters still in [`NEXT_STATE`] (see [`read_counters`]).
+    /// Writes the agent's checkpoint and the learner's counters, crash-safe (see
+    /// [`write_checkpoint`]): a learner killed at any point (`iob launch` then resumes it)
+    /// leaves a pair that `--resume` can use.
     fn checkpoint(&mut self) -> Result<()> {
-        let dir = self.run.checkpoints();
-        let path = dir.join(LATEST);
-        let next = dir.join(NEXT_CHECKPOINT);
-        self.agent
-            .save_checkpoint(&next, self.config.run.checkpoint_replay)
-            .with_context(|| format!("cannot write checkpoint {}", next.display()))?;
         self.counters.updates = self.agent.updates();
-        let state = serde_json::to_vec_pretty(&self.counters)?;
-        let next_state = dir.join(NEXT_STATE);
-        write_atomic(&next_state, &state)?;
-        for (from, to) in [(&next, &path), (&next_state, &dir.join(LEARNER_STATE))] {
-            std::fs::rename(from, to)
-                .with_context(|| format!("cannot move {} to {}", from.display(), to.display()))?;
-        }
+        let (agent, replay) = (&self.agent, self.config.run.checkpoint_replay);
+        let path = write_checkpoint(
+            &self.run.checkpoints(),
+            LATEST,
+            LEARNER_STATE,
+            |p| Ok(agent.save_checkpoint(p, replay)?),
+            &self.counters,
+        )?;
         self.checkpointed_at = Some((self.counters.env_steps, self.counters.updates));
         tracing::info!(env_step = self.counters.env_steps, updates = self.counters.updates, path = %path.display(), "checkpoint");
         Ok(())
@@ -1057,7 +1032,7 @@ mod tests {
         let err = read_counters(dir.path(), &agent).unwrap_err();
         assert!(format!("{err:#}").contains("does not belong"), "{err:#}");
         // With the new counters not yet moved into place: those.
-        write(NEXT_STATE, &counters(0));
+        write("learner.next.json", &counters(0));
         assert_eq!(read_counters(dir.path(), &agent).unwrap(), counters(0));
     }
 

@@ -8,6 +8,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 use iob_config::RunConfig;
 use serde::Serialize;
+use serde::de::DeserializeOwned;
 
 /// Layout of one run folder.
 #[derive(Debug, Clone)]
@@ -85,6 +86,71 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
         f.sync_all().ok();
     }
     fs::rename(&tmp, path).with_context(|| format!("cannot move {} into place", path.display()))
+}
+
+/// Where a checkpoint's agent file is written before it replaces the current one.
+const NEXT_AGENT: &str = "next.safetensors";
+
+/// `trainer.json` -> `trainer.next.json`: where counters wait to be moved into place.
+fn next_name(state_file: &str) -> String {
+    match state_file.strip_suffix(".json") {
+        Some(stem) => format!("{stem}.next.json"),
+        None => format!("{state_file}.next"),
+    }
+}
+
+/// Writes a checkpoint, which is two files in `dir`: the agent's (`agent_file`, written by
+/// `save_agent` to the path it is given) and a role's counters (`state_file`, JSON). Both
+/// are written beside the current pair and then moved into place, so a crash at any point
+/// leaves a pair [`read_checkpoint_state`] can use: the old one, or the new agent file with
+/// its counters still waiting in `<state>.next.json`. Returns the agent file's path.
+pub fn write_checkpoint(
+    dir: &Path,
+    agent_file: &str,
+    state_file: &str,
+    save_agent: impl FnOnce(&Path) -> Result<()>,
+    state: &impl Serialize,
+) -> Result<PathBuf> {
+    let (next_agent, next_state) = (dir.join(NEXT_AGENT), dir.join(next_name(state_file)));
+    save_agent(&next_agent)
+        .with_context(|| format!("cannot write checkpoint {}", next_agent.display()))?;
+    write_atomic(&next_state, &serde_json::to_vec_pretty(state)?)?;
+    let agent_path = dir.join(agent_file);
+    for (from, to) in [
+        (&next_agent, &agent_path),
+        (&next_state, &dir.join(state_file)),
+    ] {
+        fs::rename(from, to)
+            .with_context(|| format!("cannot move {} to {}", from.display(), to.display()))?;
+    }
+    Ok(agent_path)
+}
+
+/// The counters in `dir` that belong to the agent checkpoint just loaded (`belongs` says
+/// whether they do, and why not): those in `state_file`, or, if the process died between
+/// moving a new checkpoint's two files into place (see [`write_checkpoint`]), those it had
+/// yet to move.
+pub fn read_checkpoint_state<T: DeserializeOwned>(
+    dir: &Path,
+    state_file: &str,
+    belongs: impl Fn(&T) -> Result<()>,
+) -> Result<T> {
+    let read = |name: &str| -> Result<T> {
+        let path = dir.join(name);
+        let text = fs::read_to_string(&path)
+            .with_context(|| format!("the checkpoint has no {} beside it", path.display()))?;
+        let state: T = serde_json::from_str(&text)
+            .with_context(|| format!("{} is corrupt", path.display()))?;
+        belongs(&state)
+            .with_context(|| format!("{} does not belong to the checkpoint", path.display()))?;
+        Ok(state)
+    };
+    let next = next_name(state_file);
+    read(state_file).or_else(|e| {
+        read(&next).map_err(|_| e).inspect(|_| {
+            tracing::warn!("the last checkpoint was cut short; using its counters from {next}")
+        })
+    })
 }
 
 /// Append-only CSV of one kind of record; the header comes from the first row's keys and

@@ -21,15 +21,12 @@ use crate::envs::{make_env, make_sources};
 use crate::metrics::{
     EvalRecord, MetricsWindow, boundary_seed, candidate_columns, next_multiple, progress_bar,
 };
-use crate::run_dir::{CsvLog, RunDir, write_atomic};
+use crate::run_dir::{CsvLog, RunDir, read_checkpoint_state, write_checkpoint};
 
 /// Name of the newest full checkpoint inside `<run>/checkpoints/`.
 pub const LATEST: &str = "latest.safetensors";
 /// The trainer's own counters, saved beside each checkpoint.
 const TRAINER_STATE: &str = "trainer.json";
-/// Where a checkpoint is written before it replaces [`LATEST`] and [`TRAINER_STATE`].
-const NEXT_CHECKPOINT: &str = "next.safetensors";
-const NEXT_STATE: &str = "trainer.next.json";
 
 /// What `iob train` was asked to do.
 #[derive(Debug, Clone, Default)]
@@ -93,31 +90,16 @@ pub fn resume(run_dir: &Path, options: &TrainOptions) -> Result<TrainSummary> {
     Trainer::new(config, run, Some(checkpoint))?.run(options)
 }
 
-/// The counters that belong to the agent checkpoint just loaded from `dir`: those in
-/// [`TRAINER_STATE`], or, if the trainer died between moving the new checkpoint's two
-/// files into place, those it had yet to move ([`NEXT_STATE`]).
+/// The counters that belong to the agent checkpoint just loaded from `dir`.
 fn read_state(dir: &Path, agent: &Agent) -> Result<TrainerState> {
-    let read = |name: &str| -> Result<TrainerState> {
-        let path = dir.join(name);
-        let text = std::fs::read_to_string(&path)
-            .with_context(|| format!("the checkpoint has no {} beside it", path.display()))?;
-        let state: TrainerState = serde_json::from_str(&text)
-            .with_context(|| format!("{} is corrupt", path.display()))?;
+    read_checkpoint_state(dir, TRAINER_STATE, |state: &TrainerState| {
         anyhow::ensure!(
             state.env_steps == agent.env_steps(),
-            "{} (step {}) does not belong to the checkpoint (step {})",
-            path.display(),
+            "step {} there, but step {} in the checkpoint",
             state.env_steps,
             agent.env_steps()
         );
-        Ok(state)
-    };
-    read(TRAINER_STATE).or_else(|e| {
-        read(NEXT_STATE).map_err(|_| e).inspect(|_| {
-            tracing::warn!(
-                "the last checkpoint was cut short; using its counters from {NEXT_STATE}"
-            )
-        })
+        Ok(())
     })
 }
 
@@ -349,23 +331,17 @@ impl Trainer {
         Ok(r)
     }
 
-    /// Writes the agent's checkpoint and the trainer's counters beside the current pair,
-    /// then moves both into place, so a crash at any point leaves a pair that `resume` can
-    /// use: the old one, or the new one with its counters still in [`NEXT_STATE`].
+    /// Writes the agent's checkpoint and the trainer's counters, crash-safe (see
+    /// [`write_checkpoint`]): a crash at any point leaves a pair `resume` can use.
     fn checkpoint(&mut self) -> Result<()> {
-        let dir = self.run.checkpoints();
-        let path = dir.join(LATEST);
-        let next = dir.join(NEXT_CHECKPOINT);
-        self.agent
-            .save_checkpoint(&next, self.config.run.checkpoint_replay)
-            .with_context(|| format!("cannot write checkpoint {}", next.display()))?;
-        let state = serde_json::to_vec_pretty(&self.state)?;
-        let next_state = dir.join(NEXT_STATE);
-        write_atomic(&next_state, &state)?;
-        for (from, to) in [(&next, &path), (&next_state, &dir.join(TRAINER_STATE))] {
-            std::fs::rename(from, to)
-                .with_context(|| format!("cannot move {} to {}", from.display(), to.display()))?;
-        }
+        let (agent, replay) = (&self.agent, self.config.run.checkpoint_replay);
+        let path = write_checkpoint(
+            &self.run.checkpoints(),
+            LATEST,
+            TRAINER_STATE,
+            |p| Ok(agent.save_checkpoint(p, replay)?),
+            &self.state,
+        )?;
         self.checkpointed_at = Some(self.state.env_steps);
         tracing::info!(env_step = self.state.env_steps, path = %path.display(), "checkpoint");
         Ok(())
@@ -397,7 +373,7 @@ mod tests {
         let err = read_state(dir.path(), &agent).unwrap_err();
         assert!(format!("{err:#}").contains("does not belong"), "{err:#}");
         // With the new counters not yet moved into place: those.
-        write(NEXT_STATE, &state(0));
+        write("trainer.next.json", &state(0));
         assert_eq!(read_state(dir.path(), &agent).unwrap(), state(0));
     }
 }
