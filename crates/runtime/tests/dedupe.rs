@@ -3,15 +3,17 @@
 //! does after a lost ack, is acked, dropped and counted; a learner resumed from the
 //! checkpoint still knows what it stored.
 
+mod common;
+
 use std::path::Path;
 use std::time::{Duration, Instant};
 
+use common::{BATCH, wait_for_addr};
 use iob_config::RunConfig;
 use iob_runtime::{LearnerOptions, make_env, resume_learner, run_learner};
 use iob_transport::grpc::{ActorInfo, GrpcActorClient, GrpcClientConfig};
-use iob_transport::{Shape, TransitionBatch, TransitionRef, TransitionSender};
+use iob_transport::{Shape, TransitionBatch, TransitionSender};
 
-const BATCH: usize = 50;
 const INSTANCE: u64 = 0x5eed;
 
 fn config_text(total: u64) -> String {
@@ -53,38 +55,9 @@ fn shape() -> Shape {
 }
 
 fn batch(seq: u64) -> TransitionBatch {
-    let shape = shape();
-    let mut b = TransitionBatch::with_capacity("actor-0", shape, 0, BATCH);
-    let obs = vec![0.1f32; shape.obs_dim];
-    let action = vec![0.0f32; shape.action_dim];
-    for i in 0..BATCH {
-        b.push(&TransitionRef {
-            obs: &obs,
-            action: &action,
-            reward: -1.0,
-            next_obs: &obs,
-            terminated: false,
-            truncated: i == BATCH - 1,
-            source_mean: &[],
-            source_log_std: &[],
-        });
-    }
+    let mut b = common::batch("actor-0", shape());
     (b.instance, b.seq) = (INSTANCE, seq);
     b
-}
-
-fn wait_for_addr(run: &Path) -> String {
-    let start = Instant::now();
-    loop {
-        if let Ok(a) = std::fs::read_to_string(run.join("learner.addr")) {
-            return a;
-        }
-        assert!(
-            start.elapsed() < Duration::from_secs(30),
-            "the learner did not start"
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    }
 }
 
 fn connect(addr: &str) -> GrpcActorClient {

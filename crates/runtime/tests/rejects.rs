@@ -2,17 +2,18 @@
 //! shapes, NaN and inf, an unknown actor and another protocol version are refused with their
 //! reason, counted in the status, and never reach replay; the valid batches around them do.
 
+mod common;
+
 use std::time::{Duration, Instant};
 
+use common::{BATCH, batch, wait_for_addr};
 use iob_config::RunConfig;
 use iob_proto::PROTOCOL_VERSION;
 use iob_proto::v1;
 use iob_proto::v1::learner_client::LearnerClient;
 use iob_runtime::{LearnerOptions, make_env, run_learner};
-use iob_transport::{Shape, TransitionBatch, TransitionRef};
+use iob_transport::Shape;
 use tonic::codegen::tokio_stream::wrappers::ReceiverStream;
-
-const BATCH: usize = 50;
 
 fn config() -> RunConfig {
     let text = r#"
@@ -44,26 +45,6 @@ fn config() -> RunConfig {
     RunConfig::parse(text, std::path::Path::new("rejects.toml")).unwrap()
 }
 
-fn batch(actor: &str, shape: Shape) -> TransitionBatch {
-    let mut b = TransitionBatch::with_capacity(actor, shape, 0, BATCH);
-    let obs = vec![0.1f32; shape.obs_dim];
-    let action = vec![0.0f32; shape.action_dim];
-    let src = vec![0.0f32; shape.num_sources * shape.action_dim];
-    for i in 0..BATCH {
-        b.push(&TransitionRef {
-            obs: &obs,
-            action: &action,
-            reward: -1.0,
-            next_obs: &obs,
-            terminated: false,
-            truncated: i == BATCH - 1,
-            source_mean: &src,
-            source_log_std: &src,
-        });
-    }
-    b
-}
-
 fn register(actor: &str, shape: Shape, version: u32) -> v1::RegisterRequest {
     v1::RegisterRequest {
         protocol_version: version,
@@ -93,17 +74,7 @@ fn bad_batches_are_refused_counted_and_kept_out_of_replay() {
         ingest_only: false,
     };
     let learner = std::thread::spawn(move || run_learner(&config(), &options));
-    let start = Instant::now();
-    let addr = loop {
-        if let Ok(a) = std::fs::read_to_string(out.join("learner.addr")) {
-            break a;
-        }
-        assert!(
-            start.elapsed() < Duration::from_secs(30),
-            "the learner did not start"
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    };
+    let addr = wait_for_addr(&out);
 
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()

@@ -1,0 +1,48 @@
+//! Shared helpers for the runtime's learner tests: transition batches and waiting for a
+//! learner started in the test process.
+
+#![allow(dead_code)]
+
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+use iob_transport::{Shape, TransitionBatch, TransitionRef};
+
+/// Transitions per test batch.
+pub const BATCH: usize = 50;
+
+/// A well-formed batch of [`BATCH`] transitions from `actor` (the last one truncated).
+pub fn batch(actor: &str, shape: Shape) -> TransitionBatch {
+    let mut b = TransitionBatch::with_capacity(actor, shape, 0, BATCH);
+    let obs = vec![0.1f32; shape.obs_dim];
+    let action = vec![0.0f32; shape.action_dim];
+    let src = vec![0.0f32; shape.num_sources * shape.action_dim];
+    for i in 0..BATCH {
+        b.push(&TransitionRef {
+            obs: &obs,
+            action: &action,
+            reward: -1.0,
+            next_obs: &obs,
+            terminated: false,
+            truncated: i == BATCH - 1,
+            source_mean: &src,
+            source_log_std: &src,
+        });
+    }
+    b
+}
+
+/// The address a learner writes into its run folder once it serves (30 s at most).
+pub fn wait_for_addr(run: &Path) -> String {
+    let start = Instant::now();
+    loop {
+        if let Ok(a) = std::fs::read_to_string(run.join("learner.addr")) {
+            return a;
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(30),
+            "the learner did not start"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
