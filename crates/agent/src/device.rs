@@ -1,4 +1,14 @@
 //! Device selection (`run.device`) and thread setup.
+//!
+//! libtorch keeps its CUDA half in `libtorch_cuda.so`, which nothing in this program calls
+//! by symbol, so the linker leaves it out and `tch::Cuda::is_available()` would say "no"
+//! even on a GPU machine. Linking it into every process would cost each CPU-only actor
+//! ~400 MB of mappings and 0.1 s of start-up, so it is loaded here, only when a CUDA device
+//! is asked for, before anything in the process has asked libtorch about CUDA (libtorch
+//! caches its first answer for the life of the process).
+
+use std::ffi::{CStr, CString};
+use std::sync::OnceLock;
 
 use tch::Device;
 
@@ -19,9 +29,12 @@ pub fn parse_device(spec: &str) -> Result<Device> {
             _ => return Err(err("expected \"cpu\", \"cuda\" or \"cuda:N\"".into())),
         },
     };
+    load_cuda_backend().map_err(|message| err(message.clone()))?;
     if !tch::Cuda::is_available() {
         return Err(err(
-            "CUDA is not available to libtorch on this machine (use \"cpu\")".into(),
+            "libtorch's CUDA backend is loaded but finds no usable GPU (no NVIDIA driver or \
+             device on this machine?); use \"cpu\""
+                .into(),
         ));
     }
     let count = tch::Cuda::device_count() as usize;
@@ -29,6 +42,58 @@ pub fn parse_device(spec: &str) -> Result<Device> {
         return Err(err(format!("there are only {count} CUDA device(s)")));
     }
     Ok(Device::Cuda(index))
+}
+
+/// The library file of libtorch's CUDA backend.
+const CUDA_BACKEND: &str = "libtorch_cuda.so";
+
+/// Loads libtorch's CUDA backend into the process (once; later calls return the first
+/// result). The name is looked up through the executable's run path, which points at the
+/// libtorch that `make setup` installed, then in that folder by its full path.
+pub fn load_cuda_backend() -> Result<(), &'static String> {
+    static LOADED: OnceLock<Result<(), String>> = OnceLock::new();
+    LOADED
+        .get_or_init(|| {
+            let mut tried = vec![CUDA_BACKEND.to_owned()];
+            if let Some(dir) = option_env!("IOB_TORCH_LIB") {
+                tried.push(format!("{dir}/{CUDA_BACKEND}"));
+            }
+            let mut errors = Vec::new();
+            for candidate in &tried {
+                match dlopen_global(candidate) {
+                    Ok(()) => return Ok(()),
+                    Err(e) => errors.push(e),
+                }
+            }
+            Err(format!(
+                "cannot load libtorch's CUDA backend ({}); is the installed torch a CPU-only \
+                 build? Install a CUDA build of torch==2.13.0 with `make setup`",
+                errors.join("; ")
+            ))
+        })
+        .as_ref()
+        .map(|_| ())
+}
+
+/// `dlopen` with `RTLD_GLOBAL`, so that the backend's static initialisers register its CUDA
+/// hooks with libtorch; the handle is never closed.
+fn dlopen_global(name: &str) -> Result<(), String> {
+    let c_name = CString::new(name).map_err(|_| format!("{name:?} holds a NUL byte"))?;
+    // SAFETY: `c_name` is a valid NUL-terminated string; the handle is kept for the life of
+    // the process, and `dlerror` is read right after the failing call on this thread.
+    unsafe {
+        let handle = libc::dlopen(c_name.as_ptr(), libc::RTLD_NOW | libc::RTLD_GLOBAL);
+        if handle.is_null() {
+            let message = libc::dlerror();
+            let message = if message.is_null() {
+                "unknown dlopen error".to_owned()
+            } else {
+                CStr::from_ptr(message).to_string_lossy().into_owned()
+            };
+            return Err(message);
+        }
+    }
+    Ok(())
 }
 
 /// Sets libtorch's intra-op threads; `0` means one per available core.
@@ -52,11 +117,47 @@ mod tests {
         assert_eq!(parse_device("cpu").unwrap(), Device::Cpu);
         let err = parse_device("gpu").unwrap_err().to_string();
         assert!(err.contains("expected"), "{err}");
-        if !tch::Cuda::is_available() {
-            let err = parse_device("cuda").unwrap_err().to_string();
-            assert!(err.contains("not available"), "{err}");
-        } else {
-            assert_eq!(parse_device("cuda").unwrap(), Device::Cuda(0));
+        let err = parse_device("cuda:x").unwrap_err().to_string();
+        assert!(err.contains("expected"), "{err}");
+    }
+
+    /// The CUDA backend must really reach libtorch when asked for: on a machine without a GPU
+    /// a CUDA tensor must then fail for want of a driver or device, not because libtorch
+    /// never saw its CUDA library (what happens when the backend is not loaded).
+    #[test]
+    fn asking_for_cuda_loads_libtorchs_cuda_backend() {
+        let cuda_build = option_env!("IOB_TORCH_LIB")
+            .is_some_and(|dir| std::path::Path::new(dir).join(CUDA_BACKEND).exists());
+        if !cuda_build {
+            eprintln!("skipped: the installed torch has no {CUDA_BACKEND} (CPU-only build)");
+            return;
+        }
+        match parse_device("cuda") {
+            Ok(device) => {
+                assert_eq!(device, Device::Cuda(0));
+                let t = tch::Tensor::ones([2], (tch::Kind::Float, device));
+                assert_eq!(t.sum(tch::Kind::Float).double_value(&[]), 2.0);
+            }
+            Err(e) => {
+                let message = e.to_string();
+                assert!(message.contains("no usable GPU"), "{message}");
+                let attempt = std::panic::catch_unwind(|| {
+                    tch::Tensor::f_ones([2], (tch::Kind::Float, Device::Cuda(0)))
+                        .map(|_| ())
+                        .map_err(|e| e.to_string())
+                });
+                let failure = match attempt {
+                    Ok(Ok(())) => panic!("a CUDA tensor was made although no GPU was found"),
+                    Ok(Err(text)) => text,
+                    Err(_) => String::from("panic"),
+                };
+                // Without the backend libtorch says it "could not run ... from the 'CUDA'
+                // backend" or that it was initialised "without ATen_cuda library".
+                assert!(
+                    !failure.contains("'CUDA' backend") && !failure.contains("ATen_cuda"),
+                    "libtorch never saw its CUDA backend: {failure}"
+                );
+            }
         }
     }
 }
