@@ -96,8 +96,10 @@ fn dlopen_global(name: &str) -> Result<(), String> {
     Ok(())
 }
 
-/// Sets libtorch's intra-op threads; `0` means one per available core.
+/// Sets libtorch's intra-op threads (`0` means one per available core) and tunes the
+/// allocator for tensor work ([`keep_freed_tensor_memory`]).
 pub fn set_threads(threads: usize) {
+    keep_freed_tensor_memory();
     let n = if threads == 0 {
         std::thread::available_parallelism()
             .map(|n| n.get())
@@ -106,6 +108,28 @@ pub fn set_threads(threads: usize) {
         threads
     };
     tch::set_num_threads(n as i32);
+}
+
+/// Largest block glibc's `malloc` may take from its heap instead of a fresh `mmap` (glibc
+/// refuses more than 32 MiB on 64-bit).
+const MMAP_THRESHOLD: i32 = 32 << 20;
+
+/// Makes glibc's `malloc` keep freed tensor memory for reuse instead of handing it back to
+/// the kernel. An update allocates and frees the same few-MiB activations every time; by
+/// default glibc serves them with `mmap`/`munmap` or trims them off its heap, so each update
+/// page-faults its working set in again: 14% of a B=256 update's time went to the kernel
+/// (`perf`), and this setting gives about 1.25x more updates/s. The cost is that the heap
+/// stays at its peak size. Idempotent; a no-op off glibc.
+pub fn keep_freed_tensor_memory() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        #[cfg(all(target_os = "linux", target_env = "gnu"))]
+        // SAFETY: mallopt only changes allocator parameters; both values are in range.
+        unsafe {
+            libc::mallopt(libc::M_MMAP_THRESHOLD, MMAP_THRESHOLD);
+            libc::mallopt(libc::M_TRIM_THRESHOLD, i32::MAX);
+        }
+    });
 }
 
 #[cfg(test)]
