@@ -8,7 +8,9 @@ use iob_config::Algorithm;
 use iob_env::PointReach;
 
 const BUDGET: u64 = 3000;
-const SEEDS: [u64; 3] = [0, 1, 2];
+const SEEDS: [u64; 6] = [0, 1, 2, 3, 4, 5];
+/// IOB must learn in at most this fraction of SAC's steps (summed over the seeds).
+const MARGIN: f64 = 0.75;
 
 /// Environment steps until the deterministic policy succeeds on 90% of 10 evaluation
 /// episodes (evaluated every 125 steps); `BUDGET` if it never does.
@@ -62,15 +64,21 @@ fn sac_solves_point_reach_and_iob_with_an_oracle_source_solves_it_in_fewer_steps
         iob.iter().all(|&s| s < BUDGET),
         "IOB did not solve PointReach on every seed: {iob:?}"
     );
-    // The margin: IOB needs at most 85% of SAC's environment steps, summed over the seeds.
-    let (sac_total, iob_total) = (
-        sac.iter().sum::<u64>() as f64,
-        iob.iter().sum::<u64>() as f64,
+    // The margin, on the steps after the random phase (which both spend alike): IOB learns
+    // in at most MARGIN of SAC's steps, summed over the seeds.
+    let random = small_cfg(Algorithm::Sac).random_steps;
+    let learning = |steps: &[u64]| steps.iter().map(|s| s - random).sum::<u64>() as f64;
+    let (sac_total, iob_total) = (learning(&sac), learning(&iob));
+    eprintln!(
+        "IOB learned in {:.0}% of SAC's steps after the {random} random ones",
+        100.0 * iob_total / sac_total
     );
     assert!(
-        iob_total <= 0.85 * sac_total,
-        "IOB took {iob:?} steps vs SAC {sac:?}: {:.0}% of SAC's, the margin is 85%",
-        100.0 * iob_total / sac_total
+        iob_total <= MARGIN * sac_total,
+        "IOB took {iob:?} steps vs SAC {sac:?}: it learned in {:.0}% of SAC's steps after \
+         the {random} random ones; the margin is {:.0}%",
+        100.0 * iob_total / sac_total,
+        100.0 * MARGIN
     );
     // Behavior-π acted from the guidance at about ε = 0.2 once the random phase was over.
     for (alg, (_, guided)) in &results {
