@@ -25,6 +25,10 @@ pub enum EnvCommand {
         task: String,
         #[arg(long, value_enum, default_value_t = Policy::Scripted)]
         policy: Policy,
+        /// Run this task's scripted policy on `--task` instead of its own (how good a
+        /// candidate source policy is on a target task).
+        #[arg(long, value_name = "TASK")]
+        policy_task: Option<String>,
         #[arg(long, default_value_t = 10)]
         episodes: usize,
         #[arg(long, default_value_t = 0)]
@@ -66,6 +70,7 @@ pub fn run(cmd: EnvCommand) -> Result<()> {
         EnvCommand::Rollout {
             task,
             policy,
+            policy_task,
             episodes,
             seed,
             json,
@@ -74,14 +79,18 @@ pub fn run(cmd: EnvCommand) -> Result<()> {
                 Policy::Scripted => PolicyKind::Scripted,
                 Policy::Random => PolicyKind::Random,
             };
-            let summary = cli::rollout(&task, policy, episodes, seed)?;
+            let summary = cli::rollout(&task, policy, policy_task.as_deref(), episodes, seed)?;
             if json {
                 writeln!(out, "{}", serde_json::to_string(&summary)?)?;
             } else {
                 writeln!(
                     out,
-                    "{}: {} episodes, success rate {:.3}, mean return {:.2}",
-                    summary.task, summary.episodes, summary.success_rate, summary.mean_return
+                    "{} ({} policy): {} episodes, success rate {:.3}, mean return {:.2}",
+                    summary.task,
+                    summary.policy,
+                    summary.episodes,
+                    summary.success_rate,
+                    summary.mean_return
                 )?;
             }
         }

@@ -118,6 +118,8 @@ impl FromStr for PolicyKind {
 #[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct RolloutSummary {
     pub task: String,
+    /// `scripted` (the task's own), `scripted:<task>` (another task's) or `random`.
+    pub policy: String,
     pub episodes: usize,
     pub success_rate: f64,
     pub mean_return: f64,
@@ -151,17 +153,28 @@ fn action_rng(seed: u64) -> ChaCha8Rng {
 /// `iob env rollout`: `episodes` episodes with random resets (env seeded with `seed`), each
 /// ending at the first success or at truncation, as `metaworld.evaluation` does with
 /// `terminate_on_success`. The return is the summed reward up to the end.
+///
+/// `policy_task` runs another task's scripted policy on `task` instead of its own: how well
+/// a candidate source policy does on a target task, before training with it.
 pub fn rollout(
     task: &str,
     policy: PolicyKind,
+    policy_task: Option<&str>,
     episodes: usize,
     seed: u64,
 ) -> Result<RolloutSummary> {
     let mut env = make(task)?;
     env.seed(seed);
-    let mut actor = match policy {
-        PolicyKind::Scripted => Actor::Scripted(policy_for(task)?),
-        PolicyKind::Random => Actor::Random(Box::new(action_rng(seed))),
+    let (mut actor, policy_name) = match (policy, policy_task) {
+        (PolicyKind::Scripted, None) => (Actor::Scripted(policy_for(task)?), "scripted".into()),
+        (PolicyKind::Scripted, Some(other)) => (
+            Actor::Scripted(policy_for(other)?),
+            format!("scripted:{other}"),
+        ),
+        (PolicyKind::Random, None) => (Actor::Random(Box::new(action_rng(seed))), "random".into()),
+        (PolicyKind::Random, Some(other)) => {
+            bail!("a policy task ({other}) only applies to the scripted policy, not to random")
+        }
     };
     let (mut successes, mut total_return) = (0usize, 0.0);
     for _ in 0..episodes {
@@ -182,6 +195,7 @@ pub fn rollout(
     let n = episodes.max(1) as f64;
     Ok(RolloutSummary {
         task: task.to_owned(),
+        policy: policy_name,
         episodes,
         success_rate: successes as f64 / n,
         mean_return: total_return / n,
@@ -300,10 +314,36 @@ mod tests {
 
     #[test]
     fn scripted_push_succeeds_mostly_and_random_rarely() {
-        let scripted = rollout("push-v3", PolicyKind::Scripted, 5, 3).unwrap();
+        let scripted = rollout("push-v3", PolicyKind::Scripted, None, 5, 3).unwrap();
         assert!(scripted.success_rate >= 0.8, "{scripted:?}");
-        let random = rollout("push-v3", PolicyKind::Random, 2, 3).unwrap();
+        let random = rollout("push-v3", PolicyKind::Random, None, 2, 3).unwrap();
         assert!(random.success_rate < scripted.success_rate, "{random:?}");
+    }
+
+    #[test]
+    fn another_tasks_scripted_policy_runs_on_the_target_task() {
+        // Pick-Place's script lifts the puck to its goal; on push-back-v3 that still carries
+        // the puck to the goal behind it (10 of 10 in Python Meta-World).
+        let cross = rollout(
+            "push-back-v3",
+            PolicyKind::Scripted,
+            Some("pick-place-v3"),
+            3,
+            0,
+        )
+        .unwrap();
+        assert_eq!(cross.policy, "scripted:pick-place-v3");
+        assert!(cross.success_rate >= 2.0 / 3.0, "{cross:?}");
+        // Reach's script only moves the hand to the goal: the puck stays put.
+        let reach = rollout("push-back-v3", PolicyKind::Scripted, Some("reach-v3"), 3, 0).unwrap();
+        assert_eq!(reach.success_rate, 0.0, "{reach:?}");
+        let err = rollout("push-v3", PolicyKind::Random, Some("reach-v3"), 1, 0).unwrap_err();
+        assert!(
+            err.to_string().contains("only applies to the scripted"),
+            "{err}"
+        );
+        let err = rollout("push-v3", PolicyKind::Scripted, Some("fly-v3"), 1, 0).unwrap_err();
+        assert!(err.to_string().contains("fly-v3"), "{err}");
     }
 
     #[test]
