@@ -3,9 +3,10 @@
 # and IOB arms (configs/curve-push-back-{sac,iob}.toml) side by side with `iob train`, then
 # prints steps to first success, the success rate at every evaluation, the final success
 # rate and IOB's guidance fractions. `--report DIR` only prints the table for run folders
-# already under DIR.
+# already under DIR. `--task T` runs the same two configs on another Meta-World task (the
+# configs, with `task` replaced, are written into the output folder).
 #
-#   bash deploy/curve.sh [--out DIR] [--steps N] [SEED ...]     (default seeds: 1 2)
+#   bash deploy/curve.sh [--out DIR] [--steps N] [--task T] [SEED ...]   (default seeds: 1 2)
 #   bash deploy/curve.sh --report DIR
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -13,14 +14,16 @@ cd "$(dirname "$0")/.."
 iob=target/release/iob
 out="runs/curve-$(date +%Y%m%d-%H%M%S)"
 steps=""
+task=""
 report_only=""
 seeds=()
 while [[ $# -gt 0 ]]; do
   case "$1" in
     --out) out="$2"; shift 2 ;;
     --steps) steps="$2"; shift 2 ;;
+    --task) task="$2"; shift 2 ;;
     --report) out="$2"; report_only=1; shift 2 ;;
-    -h|--help) sed -n '2,9p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,11p' "$0"; exit 0 ;;
     -*) echo "curve.sh: unknown option $1 (see --help)" >&2; exit 2 ;;
     *) seeds+=("$1"); shift ;;
   esac
@@ -30,10 +33,22 @@ done
 if [[ -z "$report_only" ]]; then
   [[ -x "$iob" ]] || { echo "curve.sh: $iob is missing; run make build first" >&2; exit 1; }
   mkdir -p "$out"
+  config_of() { echo "configs/curve-push-back-$1.toml"; }
+  if [[ -n "$task" ]]; then
+    "$iob" env list | grep -qx "$task" || { echo "curve.sh: unknown task $task (see: $iob env list)" >&2; exit 2; }
+    mkdir -p "$out/configs"
+    for arm in sac iob; do
+      written="$out/configs/curve-$task-$arm.toml"
+      sed -e "s/^task = \"push-back-v3\"/task = \"$task\"/" -e "s/^name = \"curve-push-back-/name = \"curve-$task-/" \
+        "$(config_of "$arm")" >"$written"
+      grep -q "^task = \"$task\"" "$written" || { echo "curve.sh: could not set the task in $written" >&2; exit 1; }
+    done
+    config_of() { echo "$out/configs/curve-$task-$1.toml"; }
+  fi
   for seed in "${seeds[@]}"; do
     pids=()
     for arm in sac iob; do
-      "$iob" train --config "configs/curve-push-back-$arm.toml" --seed "$seed" \
+      "$iob" train --config "$(config_of "$arm")" --seed "$seed" \
         ${steps:+--steps "$steps"} --out "$out/$arm-seed$seed" --no-progress --json \
         >"$out/$arm-seed$seed.json" 2>"$out/$arm-seed$seed.log" &
       pids+=($!)
