@@ -33,22 +33,22 @@ done
 if [[ -z "$report_only" ]]; then
   [[ -x "$iob" ]] || { echo "curve.sh: $iob is missing; run make build first" >&2; exit 1; }
   mkdir -p "$out"
-  config_of() { echo "configs/curve-push-back-$1.toml"; }
+  configs=configs name=curve-push-back
   if [[ -n "$task" ]]; then
     "$iob" env list | grep -qx "$task" || { echo "curve.sh: unknown task $task (see: $iob env list)" >&2; exit 2; }
     mkdir -p "$out/configs"
     for arm in sac iob; do
       written="$out/configs/curve-$task-$arm.toml"
       sed -e "s/^task = \"push-back-v3\"/task = \"$task\"/" -e "s/^name = \"curve-push-back-/name = \"curve-$task-/" \
-        "$(config_of "$arm")" >"$written"
+        "configs/curve-push-back-$arm.toml" >"$written"
       grep -q "^task = \"$task\"" "$written" || { echo "curve.sh: could not set the task in $written" >&2; exit 1; }
     done
-    config_of() { echo "$out/configs/curve-$task-$1.toml"; }
+    configs="$out/configs" name="curve-$task"
   fi
   for seed in "${seeds[@]}"; do
     pids=()
     for arm in sac iob; do
-      "$iob" train --config "$(config_of "$arm")" --seed "$seed" \
+      "$iob" train --config "$configs/$name-$arm.toml" --seed "$seed" \
         ${steps:+--steps "$steps"} --out "$out/$arm-seed$seed" --no-progress --json \
         >"$out/$arm-seed$seed.json" 2>"$out/$arm-seed$seed.log" &
       pids+=($!)

@@ -29,7 +29,7 @@ pub fn parse_device(spec: &str) -> Result<Device> {
             _ => return Err(err("expected \"cpu\", \"cuda\" or \"cuda:N\"".into())),
         },
     };
-    load_cuda_backend().map_err(|message| err(message.clone()))?;
+    load_cuda_backend().map_err(err)?;
     if !tch::Cuda::is_available() {
         return Err(err(
             "libtorch's CUDA backend is loaded but finds no usable GPU (no NVIDIA driver or \
@@ -50,7 +50,7 @@ const CUDA_BACKEND: &str = "libtorch_cuda.so";
 /// Loads libtorch's CUDA backend into the process (once; later calls return the first
 /// result). The name is looked up through the executable's run path, which points at the
 /// libtorch that `make setup` installed, then in that folder by its full path.
-pub fn load_cuda_backend() -> Result<(), &'static String> {
+pub fn load_cuda_backend() -> Result<(), String> {
     static LOADED: OnceLock<Result<(), String>> = OnceLock::new();
     LOADED
         .get_or_init(|| {
@@ -71,8 +71,7 @@ pub fn load_cuda_backend() -> Result<(), &'static String> {
                 errors.join("; ")
             ))
         })
-        .as_ref()
-        .map(|_| ())
+        .clone()
 }
 
 /// `dlopen` with `RTLD_GLOBAL`, so that the backend's static initialisers register its CUDA
@@ -165,15 +164,9 @@ mod tests {
             Err(e) => {
                 let message = e.to_string();
                 assert!(message.contains("no usable GPU"), "{message}");
-                let attempt = std::panic::catch_unwind(|| {
-                    tch::Tensor::f_ones([2], (tch::Kind::Float, Device::Cuda(0)))
-                        .map(|_| ())
-                        .map_err(|e| e.to_string())
-                });
-                let failure = match attempt {
-                    Ok(Ok(())) => panic!("a CUDA tensor was made although no GPU was found"),
-                    Ok(Err(text)) => text,
-                    Err(_) => String::from("panic"),
+                let failure = match tch::Tensor::f_ones([2], (tch::Kind::Float, Device::Cuda(0))) {
+                    Ok(_) => panic!("a CUDA tensor was made although no GPU was found"),
+                    Err(e) => e.to_string(),
                 };
                 // Without the backend libtorch says it "could not run ... from the 'CUDA'
                 // backend" or that it was initialised "without ATen_cuda library".
