@@ -6,7 +6,7 @@ SHELL := /bin/bash
 CARGO ?= cargo
 IOB := target/release/iob
 
-.PHONY: setup build run test lint parity parity-reference bench bench-env curve clean-cache help
+.PHONY: setup build run test lint parity parity-reference bench bench-env curve sources clean-cache help
 
 help:
 	@echo "make run     train IOB with a learner and 2 actors (configs/quickstart.toml)"
@@ -17,6 +17,7 @@ help:
 	@echo "make bench   the benchmarks (env, learner, transport); they print figures"
 	@echo "make bench-env  env speed table: Rust vs Python Meta-World vs bare physics, all tasks"
 	@echo "make curve   SAC vs IOB learning curve on push-back-v3 (2 seeds, about an hour on 2 cores)"
+	@echo "make sources regenerate the distilled source zoo in sources/ (sources/README.md)"
 
 setup:
 	@bash deploy/setup.sh
@@ -52,6 +53,9 @@ bench-env: build
 
 curve: build
 	bash deploy/curve.sh $(SEEDS)
+
+sources: build
+	bash deploy/sources.sh
 
 clean-cache:
 	@echo "removing $${IOB_CACHE_DIR:-$$HOME/.cache/iob}"; rm -rf "$${IOB_CACHE_DIR:-$$HOME/.cache/iob}"

@@ -488,6 +488,21 @@ fn resume_with(transport: &str) {
     assert_eq!(summary["resumed_from_step"].as_u64(), Some(saved_steps));
     assert!(summary["env_steps"].as_u64().unwrap() >= total);
     assert_eq!(summary["interrupted"], false);
+    // One TensorBoard event file per learner process, and the CSVs in env_step order.
+    let event_files = std::fs::read_dir(run.join("tensorboard")).unwrap().count();
+    assert_eq!(event_files, 2, "event files of the two learner processes");
+    for name in ["eval.csv", "updates.csv", "episodes.csv"] {
+        let text = std::fs::read_to_string(run.join(name)).unwrap();
+        let column: Vec<u64> = text
+            .lines()
+            .skip(1)
+            .map(|l| l.split(',').next().unwrap().parse().unwrap())
+            .collect();
+        assert!(
+            !column.is_empty() && column.is_sorted(),
+            "{name}: {column:?}"
+        );
+    }
     // The actor re-registered before sending to the new learner: nothing was turned away.
     assert!(
         summary["rejected_batches"].as_object().unwrap().is_empty(),

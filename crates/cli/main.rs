@@ -8,9 +8,12 @@ mod actor_cmd;
 mod bench_cmd;
 mod bench_transport;
 mod env_cmd;
+mod experiment_cmd;
 mod launch_cmd;
 mod learner_cmd;
 mod logging;
+mod report_cmd;
+mod sources_cmd;
 mod status_cmd;
 mod train_cmd;
 
@@ -36,6 +39,9 @@ enum Command {
     /// Meta-World environments: list, replay, rollout, bench
     #[command(subcommand)]
     Env(env_cmd::EnvCommand),
+    /// Experiment grids: methods × targets × seeds, resumable (run, status)
+    #[command(subcommand)]
+    Experiment(experiment_cmd::ExperimentCommand),
     /// Train in one process (environments and agent together)
     Train(train_cmd::TrainArgs),
     /// Distributed run: the learner (replay, updates, weights broadcast, status)
@@ -46,6 +52,11 @@ enum Command {
     Launch(launch_cmd::LaunchArgs),
     /// Status of a running learner
     Status(status_cmd::StatusArgs),
+    /// Forward transfer, tables and plots of a folder of runs
+    Report(report_cmd::ReportArgs),
+    /// Source policies for transfer: distill a script, train with SAC, evaluate
+    #[command(subcommand)]
+    Sources(sources_cmd::SourcesCommand),
 }
 
 fn main() -> std::process::ExitCode {
@@ -73,10 +84,13 @@ fn run(command: Command) -> Result<()> {
     match command {
         Command::Bench(cmd) => bench_cmd::run(cmd),
         Command::Env(cmd) => env_cmd::run(cmd),
+        Command::Experiment(cmd) => experiment_cmd::run(cmd),
         Command::Train(args) => train_cmd::run(args),
         Command::Learner(args) => learner_cmd::run(args),
         Command::Actor(args) => actor_cmd::run(args),
         Command::Launch(args) => launch_cmd::run(args),
         Command::Status(args) => status_cmd::run(args),
+        Command::Report(args) => report_cmd::run(args),
+        Command::Sources(cmd) => sources_cmd::run(cmd),
     }
 }

@@ -4,7 +4,7 @@
 //! learner broadcasts and its own source policies; the single-process [`crate::Agent`]
 //! runs the same code on its live networks.
 
-use iob_config::{AgentConfig, Algorithm};
+use iob_config::{AgentConfig, Algorithm, Warmup};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use tch::{Device, Tensor};
@@ -88,8 +88,29 @@ impl Acting<'_> {
             })
             .collect();
         if mode == Mode::Explore && env_step < self.cfg.random_steps {
-            for o in out.iter_mut() {
-                o.action = (0..a).map(|_| rng.random_range(-1.0..1.0)).collect();
+            let n = self.sources.len() as u64;
+            if self.cfg.warmup == Warmup::Sources && n > 0 {
+                // The departure `warmup = "sources"`: source (t / block) mod n acts, sampled
+                // from its own Gaussian, so whole warm-up episodes follow one source.
+                let c = ((env_step / self.cfg.warmup_block) % n) as usize;
+                for o in out.iter_mut() {
+                    let (mean, log_std) = (
+                        &o.source_mean[c * a..(c + 1) * a],
+                        &o.source_log_std[c * a..(c + 1) * a],
+                    );
+                    o.action = mean
+                        .iter()
+                        .zip(log_std)
+                        .map(|(&m, &ls)| {
+                            let z: f64 = rng.sample(rand_distr::StandardNormal);
+                            (m as f64 + (ls as f64).exp() * z).tanh()
+                        })
+                        .collect();
+                }
+            } else {
+                for o in out.iter_mut() {
+                    o.action = (0..a).map(|_| rng.random_range(-1.0..1.0)).collect();
+                }
             }
             return Ok(out);
         }

@@ -445,17 +445,28 @@ impl Agent {
 
     /// Writes the actor alone, for use as a source policy ([`crate::ActorSource`]).
     pub fn export_actor(&self, path: &Path) -> Result<()> {
-        let manifest = Manifest {
-            format: ACTOR_FORMAT.into(),
-            format_version: FORMAT_VERSION,
-            crate_version: env!("CARGO_PKG_VERSION").into(),
-            obs_dim: self.obs_dim,
-            act_dim: self.act_dim,
-            config: self.cfg.clone(),
-            state: None,
-        };
-        write_file(path, &actor_tensors(&self.actor)?, &manifest)
+        export_actor_file(&self.actor, self.obs_dim, &self.cfg, path)
     }
+}
+
+/// Writes `actor` as an exported actor; `config` must hold the hidden sizes and log-std
+/// bounds it was built with ([`load_actor`] rebuilds it from them).
+pub fn export_actor_file(
+    actor: &Actor,
+    obs_dim: usize,
+    config: &AgentConfig,
+    path: &Path,
+) -> Result<()> {
+    let manifest = Manifest {
+        format: ACTOR_FORMAT.into(),
+        format_version: FORMAT_VERSION,
+        crate_version: env!("CARGO_PKG_VERSION").into(),
+        obs_dim,
+        act_dim: actor.act_dim,
+        config: config.clone(),
+        state: None,
+    };
+    write_file(path, &actor_tensors(actor)?, &manifest)
 }
 
 /// Loads the actor of an exported actor file (or of a full checkpoint).

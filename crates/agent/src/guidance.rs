@@ -31,6 +31,8 @@ pub struct Guidance {
     pub choice: Tensor,
     /// π_g(·|s) as pre-tanh Gaussians `[B, A]`.
     pub policy: TanhGaussian,
+    /// The eq. 6 score of every candidate, `[C, B]` (the target policy last).
+    pub score: Tensor,
 }
 
 /// State-action pairs per chunk of the no-grad critic forward (activations of
@@ -120,11 +122,12 @@ pub fn select(
     precision: Precision,
 ) -> Guidance {
     let score = scores(critics, obs, candidates, noise, alpha, precision);
-    gather(candidates, score.argmax(0, false))
+    let choice = score.argmax(0, false);
+    gather(candidates, choice, score)
 }
 
 /// The chosen candidate's Gaussian at each state.
-pub fn gather(candidates: &TanhGaussian, choice: Tensor) -> Guidance {
+pub fn gather(candidates: &TanhGaussian, choice: Tensor, score: Tensor) -> Guidance {
     let size = candidates.mean.size();
     let index = choice
         .view([1, size[1], 1])
@@ -136,7 +139,31 @@ pub fn gather(candidates: &TanhGaussian, choice: Tensor) -> Guidance {
             log_std: pick(&candidates.log_std),
         },
         choice,
+        score,
     }
+}
+
+/// The state-dependent weight of the authors' CUP code (`agent.beta_mode = "advantage"`),
+/// `[B]`: `w(s) = min(score(π_g) − score(π_tar), cap · |score(π_tar)|)`. Zero where the
+/// target policy is the guidance (it is the argmax, so the difference is never negative).
+pub fn advantage_weight(score: &Tensor, cap: f64) -> Tensor {
+    tch::no_grad(|| {
+        let target = score.get(score.size()[0] - 1);
+        let best = score.amax(0, false);
+        (best - &target).minimum(&(target.abs() * cap))
+    })
+}
+
+/// Mean over states of the best minus the second-best eq. 6 score: how clearly the
+/// guidance is decided (0 with a single candidate).
+pub fn score_margin(score: &Tensor) -> f64 {
+    if score.size()[0] < 2 {
+        return 0.0;
+    }
+    let (top, _) = score.topk(2, 0, true, true);
+    (top.get(0) - top.get(1))
+        .mean(Kind::Float)
+        .double_value(&[])
 }
 
 /// Fraction of states whose guidance was each candidate (Figure 5).
@@ -184,6 +211,19 @@ mod tests {
             mean: Tensor::from_slice(mean).view([3, 4, 1]),
             log_std: Tensor::from_slice(log_std).view([3, 4, 1]),
         }
+    }
+
+    #[test]
+    fn the_advantage_weight_is_the_capped_margin_over_the_target_and_zero_where_it_wins() {
+        // Scores [C = 3, B = 3]: source 0 wins state 0, source 1 state 1, the target state 2.
+        let score =
+            Tensor::from_slice(&[3.0f32, 2.0, 0.0, 1.0, 5.0, 0.0, 1.0, 4.0, 10.0]).view([3, 3]);
+        let w: Vec<f32> = Vec::try_from(advantage_weight(&score, 0.5)).unwrap();
+        // min(best - target, 0.5 |target|): min(2, 0.5) and min(1, 2); 0 where the target wins.
+        assert_eq!(w, [0.5, 1.0, 0.0]);
+        // Best minus second: 2, 1 and 10.
+        assert!((score_margin(&score) - 13.0 / 3.0).abs() < 1e-6);
+        assert_eq!(score_margin(&score.narrow(0, 0, 1)), 0.0);
     }
 
     #[test]

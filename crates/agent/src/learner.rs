@@ -1,7 +1,7 @@
 //! The learner: SAC with a K-critic ensemble (eq. 2, eq. 8), plus IOB's guidance
 //! regularisation (eq. 6, eq. 7), one gradient step at a time (Algorithm 2, lines 12-21).
 
-use iob_config::{AgentConfig, Algorithm};
+use iob_config::{AgentConfig, Algorithm, BetaMode};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use tch::{Device, Kind, Tensor};
@@ -43,6 +43,12 @@ pub struct UpdateMetrics {
     /// Fraction of actor-minibatch states whose guidance was each candidate: sources in
     /// order, then the target policy; empty while guidance is off.
     pub guidance_fractions: Vec<f64>,
+    /// Mean over states of β_s / β (1 with `beta_mode = "constant"`), when guidance is active.
+    pub beta_weight: Option<f64>,
+    /// Share of states with β_s > 0, when guidance is active.
+    pub beta_active_share: Option<f64>,
+    /// Mean best-minus-second eq. 6 score margin, when guidance is active.
+    pub score_margin: Option<f64>,
 }
 
 /// The whole learning state of one run.
@@ -156,7 +162,7 @@ impl Agent {
         Ok(Self {
             actor_opt: Adam::new(&actor.params(), lr),
             critic_opt: Adam::new(&critics.params(), lr),
-            alpha_opt: Adam::new(&[&log_alpha], lr),
+            alpha_opt: Adam::new(&[&log_alpha], cfg.alpha_learning_rate.unwrap_or(lr)),
             replay: ReplayBuffer::new(cfg.replay_capacity, obs_dim, act_dim, sources.len()),
             cfg: cfg.clone(),
             obs_dim,
@@ -332,7 +338,8 @@ impl Agent {
         // point it equals π_tar: we use π_tar's own (detached) outputs as that candidate
         // instead of storing a second network.
         let mut fractions = Vec::new();
-        let mut kl_value = None;
+        let (mut kl_value, mut beta_weight, mut beta_active_share, mut margin) =
+            (None, None, None, None);
         let mut actor_loss = sac_loss.shallow_clone();
         if guidance_active(&self.cfg, self.sources.len(), env_step) {
             let cands = guidance::candidate_set(&ab.source_mean, &ab.source_log_std, &pi);
@@ -348,10 +355,29 @@ impl Agent {
                 self.precision,
             );
             fractions = guidance::selection_fractions(&g.choice, c as usize);
-            // eq. 7: L_actor + β E_s[KL(π_tar(·|s) || π_g(·|s))].
-            let kl = pi.kl(&g.policy).mean(Kind::Float);
-            kl_value = Some(kl.double_value(&[]));
-            actor_loss += kl * self.cfg.beta;
+            margin = Some(guidance::score_margin(&g.score));
+            // eq. 7: L_actor + E_s[β_s KL(π_tar(·|s) || π_g(·|s))].
+            let kl = pi.kl(&g.policy);
+            kl_value = Some(kl.mean(Kind::Float).double_value(&[]));
+            let regulariser = match self.cfg.beta_mode {
+                BetaMode::Constant => {
+                    (beta_weight, beta_active_share) = (Some(1.0), Some(1.0));
+                    kl.mean(Kind::Float)
+                }
+                BetaMode::Advantage => {
+                    let w = guidance::advantage_weight(&g.score, self.cfg.beta_cap);
+                    beta_weight = Some(w.mean(Kind::Float).double_value(&[]));
+                    beta_active_share = Some(
+                        w.gt(0.0)
+                            .to_kind(Kind::Float)
+                            .mean(Kind::Float)
+                            .double_value(&[]),
+                    );
+                    // The KL per action dimension, as the authors' code averages it.
+                    (w * kl / a as f64).mean(Kind::Float)
+                }
+            };
+            actor_loss += regulariser * self.cfg.beta;
         }
         // Line 18.
         let actor_grads = Tensor::run_backward(&[&actor_loss], &self.actor.params(), false, false);
@@ -381,6 +407,9 @@ impl Agent {
             q_max: qd.max().double_value(&[]),
             target_mean: target.mean(Kind::Float).double_value(&[]),
             guidance_fractions: fractions,
+            beta_weight,
+            beta_active_share,
+            score_margin: margin,
         })
     }
 

@@ -11,6 +11,7 @@
 //! * [`sources`]: source policies (exported actors, scripted controllers, random).
 //! * [`replay`]: the replay buffer, which caches the sources' outputs per transition.
 //! * [`adam`], [`checkpoint`], [`weights`]: optimiser state, exact resume, broadcasts.
+//! * [`distill`]: behaviour cloning of an expert into an actor (`iob sources distill`).
 //! * [`run_loop`]: a minimal single-process environment loop and evaluation.
 //! * [`bench`]: `iob bench learner`.
 //!
@@ -21,6 +22,7 @@ pub mod behavior;
 pub mod bench;
 pub mod checkpoint;
 pub mod device;
+pub mod distill;
 pub mod ensemble;
 pub mod error;
 pub mod guidance;
@@ -37,6 +39,7 @@ pub use behavior::{Act, BehaviorPolicy, Mode};
 pub use bench::{BenchReport, bench_learner};
 pub use checkpoint::{Manifest, read_manifest};
 pub use device::{parse_device, set_threads};
+pub use distill::{Demonstrations, DistillOptions, Distilled, distill, mean_log_likelihood};
 pub use error::{AgentError, Result};
 pub use guidance::Precision;
 pub use learner::{Agent, UpdateMetrics};

@@ -363,3 +363,52 @@ fn bf16_guidance_scoring_picks_the_fp32_guidance_on_99_percent_of_states() {
         100.0 * agreement
     );
 }
+
+/// `warmup = "sources"`: during the random phase each block of `warmup_block` steps acts
+/// with one source in turn, sampled from its Gaussian; SAC-style uniform actions otherwise.
+#[test]
+fn a_sources_warmup_follows_one_source_per_block() {
+    use iob_agent::ScriptedSource;
+    let mut cfg = small_cfg(Algorithm::Iob);
+    cfg.random_steps = 1000;
+    cfg.warmup = iob_config::Warmup::Sources;
+    cfg.warmup_block = 500;
+    let sigma = 0.3;
+    let toward = |o: &[f64]| common::oracle(o);
+    let away = |o: &[f64]| common::oracle(o).iter().map(|v| -v).collect();
+    let sources: Vec<Box<dyn SourcePolicy>> = vec![
+        Box::new(ScriptedSource::new("toward", 4, 2, sigma, 0.9, Box::new(toward)).unwrap()),
+        Box::new(ScriptedSource::new("away", 4, 2, sigma, 0.9, Box::new(away)).unwrap()),
+    ];
+    let mut behavior = BehaviorPolicy::new(&cfg, 4, 2, sources, Device::Cpu, 4).unwrap();
+    let obs = random_obs(3000, 7);
+    // Standardised pre-tanh noise of each action under source `c`: N(0, 1) if `c` acted.
+    let z_stats = |acts: &[iob_agent::Act], c: usize| {
+        let z: Vec<f64> = acts
+            .iter()
+            .flat_map(|x| {
+                (0..2).map(move |d| {
+                    let u = x.action[d].clamp(-0.999_999, 0.999_999).atanh();
+                    (u - x.source_mean[c * 2 + d] as f64) / sigma
+                })
+            })
+            .collect();
+        let mean = z.iter().sum::<f64>() / z.len() as f64;
+        let var = z.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / z.len() as f64;
+        (mean, var.sqrt())
+    };
+    for (step, source) in [(10, 0), (499, 0), (500, 1), (999, 1)] {
+        let acts = behavior.act(&obs, Mode::Explore, step).unwrap();
+        let (mean, sd) = z_stats(&acts, source);
+        assert!(
+            mean.abs() < 0.05 && (sd - 1.0).abs() < 0.05,
+            "step {step}: source {source} should act, z mean {mean}, sd {sd}"
+        );
+        let (_, other_sd) = z_stats(&acts, 1 - source);
+        assert!(other_sd > 2.0, "step {step}: the other source acted");
+        assert!(acts.iter().all(|x| x.guided.is_none()));
+    }
+    // After the warm-up the target policy acts: neither source's noise law holds.
+    let acts = behavior.act(&obs, Mode::Explore, 1000).unwrap();
+    assert!((z_stats(&acts, 0).1 - 1.0).abs() > 0.2);
+}

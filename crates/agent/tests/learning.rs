@@ -15,7 +15,10 @@ const MARGIN: f64 = 0.75;
 /// Environment steps until the deterministic policy succeeds on 90% of 10 evaluation
 /// episodes (evaluated every 125 steps); `BUDGET` if it never does.
 fn steps_to_solve(algorithm: Algorithm, seed: u64) -> (u64, f64) {
-    let cfg = small_cfg(algorithm);
+    let mut cfg = small_cfg(algorithm);
+    // The constant β_s of Table 1: the state-dependent form (the default) learned in 77% of
+    // SAC's steps here against 64% for this one (docs/transfer.md).
+    cfg.beta_mode = iob_config::BetaMode::Constant;
     let mut a = agent(&cfg, seed);
     let mut env = PointReach::new(seed);
     let mut eval_env = PointReach::new(1000 + seed);

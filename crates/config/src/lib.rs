@@ -47,6 +47,10 @@ pub struct RunSection {
     pub device: String,
     /// Intra-op threads for tch on CPU (0: leave libtorch's default).
     pub threads: usize,
+    /// Stop `iob train` at the first evaluation whose success rate reaches this, in (0, 1]
+    /// (unset: train for the whole budget). The summary says `stopped_at_success`. The
+    /// distributed learner does not stop early.
+    pub stop_at_success: Option<f64>,
 }
 
 impl Default for RunSection {
@@ -63,6 +67,7 @@ impl Default for RunSection {
             log_every: 1_000,
             device: "cpu".into(),
             threads: 0,
+            stop_at_success: None,
         }
     }
 }
@@ -120,6 +125,34 @@ impl std::str::FromStr for GuidancePrecision {
     }
 }
 
+/// What the first `random_steps` environment steps act with.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Warmup {
+    /// Uniformly random actions (SAC's and the paper's protocol).
+    #[default]
+    Random,
+    /// The source policies, each for `warmup_block` consecutive steps in turn, sampled
+    /// from their Gaussians. A departure from the paper (behaviour transfer before
+    /// learning starts); it only applies to methods with sources, SAC stays random.
+    Sources,
+}
+
+/// How β_s of eq. 7 depends on the state.
+///
+/// `Constant`: β_s = `beta` at every state, on the KL summed over action dimensions (the
+/// paper's Table 1 read literally). `Advantage`: the form of the authors' CUP code,
+/// β_s = `beta` · w(s) with w(s) = min(score(π_g) − score(π_tar), `beta_cap` · |score(π_tar)|)
+/// (eq. 6 scores, no gradient), on the KL averaged over action dimensions; w(s) is zero
+/// where the target policy wins, and capped.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum BetaMode {
+    #[default]
+    Advantage,
+    Constant,
+}
+
 /// The agent's hyper-parameters (paper, Table 1 and section 4).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -140,13 +173,20 @@ pub struct AgentConfig {
     pub tau: f64,
     /// Initial entropy weight α.
     pub init_alpha: f64,
+    /// Adam learning rate of log α; `None` means `learning_rate`. How fast α falls sets
+    /// the phase a scaled-down budget is in (README, "Scaling the protocol").
+    pub alpha_learning_rate: Option<f64>,
     /// Target entropy; `None` means −|A|.
     pub target_entropy: Option<f64>,
     /// Log-std bounds of the actor's Gaussian (kept inside smoothly).
     pub log_std_min: f64,
     pub log_std_max: f64,
-    /// KL weight β_s of eq. 7.
+    /// KL weight β_s of eq. 7 (see `beta_mode`).
     pub beta: f64,
+    /// `advantage` (state-dependent β_s, the authors' code) or `constant`.
+    pub beta_mode: BetaMode,
+    /// Cap of the state-dependent weight, relative to |score(π_tar)| (`advantage` mode).
+    pub beta_cap: f64,
     /// Probability ε that Behavior-π acts from the guidance policy (Algorithm 1).
     pub epsilon: f64,
     /// Actions sampled per candidate to estimate eq. 6.
@@ -157,6 +197,11 @@ pub struct AgentConfig {
     pub guidance_precision: GuidancePrecision,
     /// Environment steps of uniformly random actions before the policy acts.
     pub random_steps: u64,
+    /// What those first steps act with: `random` (the paper) or `sources` (a departure).
+    pub warmup: Warmup,
+    /// With `warmup = "sources"`, steps each source acts for before the next takes over
+    /// (Meta-World's episode length, so that each warm-up episode follows one source).
+    pub warmup_block: u64,
     /// Gradient updates per environment step.
     pub updates_per_step: f64,
     /// Transitions kept in replay.
@@ -175,15 +220,20 @@ impl Default for AgentConfig {
             gamma: 0.99,
             tau: 0.005,
             init_alpha: 1.0,
+            alpha_learning_rate: None,
             target_entropy: None,
             log_std_min: -20.0,
             log_std_max: 2.0,
             beta: 30.0,
+            beta_mode: BetaMode::Advantage,
+            beta_cap: 3e-3,
             epsilon: 0.2,
             guidance_samples: 5,
             guidance_start: 250_000,
             guidance_precision: GuidancePrecision::Fp32,
             random_steps: 10_000,
+            warmup: Warmup::Random,
+            warmup_block: 500,
             updates_per_step: 1.0,
             replay_capacity: 1_000_000,
         }

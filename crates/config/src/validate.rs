@@ -98,6 +98,13 @@ impl RunSection {
             "run.eval_episodes",
             "must be positive when run.eval_every is set",
         )?;
+        if let Some(s) = self.stop_at_success {
+            check(
+                s.is_finite() && s > 0.0 && s <= 1.0,
+                "run.stop_at_success",
+                format!("must be in (0, 1], got {s}"),
+            )?;
+        }
         let device_ok = self.device == "cpu"
             || self.device == "cuda"
             || self
@@ -141,6 +148,9 @@ impl AgentConfig {
             format!("must be in (0, 1], got {}", self.tau),
         )?;
         positive(self.init_alpha, "agent.init_alpha")?;
+        if let Some(lr) = self.alpha_learning_rate {
+            positive(lr, "agent.alpha_learning_rate")?;
+        }
         if let Some(h) = self.target_entropy {
             check(h.is_finite(), "agent.target_entropy", "must be finite")?;
         }
@@ -158,6 +168,12 @@ impl AgentConfig {
             self.beta.is_finite() && self.beta >= 0.0,
             "agent.beta",
             format!("must be >= 0, got {}", self.beta),
+        )?;
+        positive(self.beta_cap, "agent.beta_cap")?;
+        check(
+            self.warmup_block >= 1,
+            "agent.warmup_block",
+            "must be at least 1",
         )?;
         in_unit_interval(self.epsilon, "agent.epsilon", false)?;
         check(
@@ -323,6 +339,21 @@ mod tests {
         let c = parse(&format!("{SOURCES}[run]\nseed = 9\n")).unwrap();
         let again = parse(&c.to_toml()).unwrap();
         assert_eq!(c, again);
+    }
+
+    #[test]
+    fn stop_at_success_is_a_rate_in_the_half_open_unit_interval() {
+        let c = parse(&format!("{SOURCES}[run]\nstop_at_success = 0.9\n")).unwrap();
+        assert_eq!(c.run.stop_at_success, Some(0.9));
+        assert_eq!(parse(&c.to_toml()).unwrap(), c);
+        assert_eq!(parse(SOURCES).unwrap().run.stop_at_success, None);
+        for bad in ["0.0", "1.5", "-0.1"] {
+            let err = parse(&format!("{SOURCES}[run]\nstop_at_success = {bad}\n")).unwrap_err();
+            assert!(
+                err.contains("`run.stop_at_success`") && err.contains("(0, 1]"),
+                "{err}"
+            );
+        }
     }
 
     #[test]

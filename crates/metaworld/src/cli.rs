@@ -163,8 +163,6 @@ pub fn rollout(
     episodes: usize,
     seed: u64,
 ) -> Result<RolloutSummary> {
-    let mut env = make(task)?;
-    env.seed(seed);
     let (mut actor, policy_name) = match (policy, policy_task) {
         (PolicyKind::Scripted, None) => (Actor::Scripted(policy_for(task)?), "scripted".into()),
         (PolicyKind::Scripted, Some(other)) => (
@@ -176,11 +174,27 @@ pub fn rollout(
             bail!("a policy task ({other}) only applies to the scripted policy, not to random")
         }
     };
+    rollout_with(task, &policy_name, episodes, seed, &mut |obs| {
+        Ok(actor.act(obs).to_vec())
+    })
+}
+
+/// [`rollout`] with any policy `act` (observation to action), reported as `policy_name`:
+/// the same episodes (env seeded with `seed`) and the same success and return rules.
+pub fn rollout_with(
+    task: &str,
+    policy_name: &str,
+    episodes: usize,
+    seed: u64,
+    act: &mut dyn FnMut(&[f64; OBS_DIM]) -> Result<Vec<f64>>,
+) -> Result<RolloutSummary> {
+    let mut env = make(task)?;
+    env.seed(seed);
     let (mut successes, mut total_return) = (0usize, 0.0);
     for _ in 0..episodes {
         env.reset_random()?;
         loop {
-            let action = actor.act(env.obs());
+            let action = act(env.obs())?;
             let step = env.step_info(&action)?;
             total_return += step.reward;
             if step.info.success > 0.0 {
@@ -195,7 +209,7 @@ pub fn rollout(
     let n = episodes.max(1) as f64;
     Ok(RolloutSummary {
         task: task.to_owned(),
-        policy: policy_name,
+        policy: policy_name.to_owned(),
         episodes,
         success_rate: successes as f64 / n,
         mean_return: total_return / n,

@@ -350,7 +350,7 @@ fn instance_id() -> u64 {
     boundary_seed(nanos, u64::from(std::process::id())).max(1)
 }
 
-fn hostname() -> String {
+pub(crate) fn hostname() -> String {
     std::env::var("HOSTNAME")
         .ok()
         .or_else(|| {

@@ -76,7 +76,7 @@ struct ActorProc {
 }
 
 /// Sends SIGTERM, the signal every role handles by stopping cleanly.
-fn terminate(child: &Child) {
+pub(crate) fn terminate(child: &Child) {
     // SAFETY: kill(2) with a pid we spawned and still own (not yet reaped), so it cannot
     // name an unrelated process; it has no memory effects.
     unsafe {
@@ -97,7 +97,7 @@ fn wait_or_kill(child: &mut Child, limit: Duration) -> Option<ExitStatus> {
     child.wait().ok()
 }
 
-fn log_file(path: &Path) -> Result<(Stdio, Stdio)> {
+pub(crate) fn log_file(path: &Path) -> Result<(Stdio, Stdio)> {
     let file: File = OpenOptions::new()
         .create(true)
         .append(true)

@@ -404,36 +404,46 @@ pub fn iceoryx_config(config: &RunConfig, shape: Shape, learner_port: u16) -> Ic
     c
 }
 
-/// Transitions-per-second and updates-per-second over the last few seconds.
+/// Env steps and updates per second over the last [`RATE_WINDOW`], for the status line.
+/// A sliding window rather than the last interval: batches arrive in bursts (and the loop
+/// pauses to evaluate), so a short interval often reads 0 steps/s between them.
 struct Rates {
-    at: Instant,
-    env_steps: u64,
-    updates: u64,
-    per_sec: (f64, f64),
+    /// `(when, env steps, updates)`, oldest first, one sample per [`RATE_SAMPLE`].
+    samples: std::collections::VecDeque<(Instant, u64, u64)>,
 }
 
+const RATE_WINDOW: Duration = Duration::from_secs(10);
+const RATE_SAMPLE: Duration = Duration::from_millis(250);
+
 impl Rates {
-    fn tick(&mut self, env_steps: u64, updates: u64) -> (f64, f64) {
-        let dt = self.at.elapsed().as_secs_f64();
-        if dt >= 2.0 {
-            self.per_sec = (
-                (env_steps - self.env_steps) as f64 / dt,
-                (updates.saturating_sub(self.updates)) as f64 / dt,
-            );
-            *self = Rates {
-                at: Instant::now(),
-                env_steps,
-                updates,
-                per_sec: self.per_sec,
-            };
-        } else if self.per_sec == (0.0, 0.0) && dt > 0.2 {
-            // Something to show before the first full window.
-            return (
-                (env_steps - self.env_steps) as f64 / dt,
-                (updates.saturating_sub(self.updates)) as f64 / dt,
-            );
+    fn new(at: Instant, env_steps: u64, updates: u64) -> Self {
+        Self {
+            samples: [(at, env_steps, updates)].into(),
         }
-        self.per_sec
+    }
+
+    fn tick(&mut self, env_steps: u64, updates: u64) -> (f64, f64) {
+        self.tick_at(Instant::now(), env_steps, updates)
+    }
+
+    fn tick_at(&mut self, now: Instant, env_steps: u64, updates: u64) -> (f64, f64) {
+        let newest = self.samples.back().map(|s| s.0);
+        if newest.is_none_or(|t| now.duration_since(t) >= RATE_SAMPLE) {
+            self.samples.push_back((now, env_steps, updates));
+        }
+        // Keep one sample at or beyond the window's start, so the span covers it.
+        while self.samples.len() > 2 && now.duration_since(self.samples[1].0) >= RATE_WINDOW {
+            self.samples.pop_front();
+        }
+        let (t0, e0, u0) = self.samples[0];
+        let dt = now.duration_since(t0).as_secs_f64();
+        if dt < 0.2 {
+            return (0.0, 0.0);
+        }
+        (
+            env_steps.saturating_sub(e0) as f64 / dt,
+            updates.saturating_sub(u0) as f64 / dt,
+        )
     }
 }
 
@@ -515,6 +525,8 @@ impl Learner {
                 .clone()
                 .with_settings(d.samples_per_insert, d.rate_tolerance);
             resumed_from = Some(counters.env_steps);
+            // Rows logged after the checkpoint would otherwise appear twice.
+            run.rewind_metrics(counters.env_steps)?;
             tracing::info!(
                 env_step = counters.env_steps,
                 updates = counters.updates,
@@ -724,20 +736,15 @@ impl Learner {
         let drain_cap = MAX_DRAIN.max(QUEUED_BATCHES * cfg.distributed.actors + 1);
         let progress = progress_bar(options.progress, total, self.counters.env_steps);
         let mut logs = Logs {
-            updates: CsvLog::open(self.run.metrics_path("updates"))?,
-            eval: CsvLog::open(self.run.metrics_path("eval"))?,
-            episodes: CsvLog::open(self.run.metrics_path("episodes"))?,
+            updates: self.run.metrics_log("updates")?,
+            eval: self.run.metrics_log("eval")?,
+            episodes: self.run.metrics_log("episodes")?,
             window: MetricsWindow::default(),
             progress,
         };
         let started = Instant::now();
         let start_steps = self.counters.env_steps;
-        let mut rates = Rates {
-            at: started,
-            env_steps: start_steps,
-            updates: self.agent.updates(),
-            per_sec: (0.0, 0.0),
-        };
+        let mut rates = Rates::new(started, start_steps, self.agent.updates());
         let mut last_tick = Instant::now();
         let mut interrupted = false;
         tracing::info!(
@@ -849,6 +856,8 @@ impl Learner {
                 final_success_rate: final_eval.map(|r| r.success_rate),
                 final_mean_return: final_eval.map(|r| r.mean_return),
                 interrupted,
+                // `run.stop_at_success` is honoured by `iob train` only.
+                stopped_at_success: false,
             },
             transport: format!("{:?}", cfg.distributed.transport).to_lowercase(),
             updates_per_env_step: self.counters.limiter.ratio(),
@@ -977,6 +986,34 @@ mod tests {
         let mut b = TransitionBatch::with_capacity(actor, shape, 0, 0);
         (b.instance, b.seq) = (instance, seq);
         b
+    }
+
+    #[test]
+    fn the_status_rate_is_smooth_over_bursts_and_pauses() {
+        let t0 = Instant::now();
+        let at = |ms: u64| t0 + Duration::from_millis(ms);
+        let mut r = Rates::new(t0, 0, 0);
+        // A batch of 100 steps every 2 s: between batches the rate stays near 50/s.
+        let mut steps = 0;
+        let mut seen = Vec::new();
+        for ms in (250..=20_000).step_by(250) {
+            if ms % 2000 == 0 {
+                steps += 100;
+            }
+            seen.push(r.tick_at(at(ms), steps, steps / 2).0);
+        }
+        let late = &seen[seen.len() - 40..];
+        assert!(
+            late.iter().all(|&v| (40.0..=60.0).contains(&v)),
+            "between batches the rate must not drop to 0: {late:?}"
+        );
+        // After the window passes with no steps at all, it reads 0.
+        let idle = (20_250..=32_000)
+            .step_by(250)
+            .map(|ms| r.tick_at(at(ms), steps, steps / 2).0)
+            .last()
+            .unwrap();
+        assert_eq!(idle, 0.0);
     }
 
     #[test]

@@ -7,24 +7,33 @@
 //! * [`learner`]: replay, updates, the [`rate_limiter`], the weights broadcaster,
 //!   evaluation, checkpoints and the status service.
 //! * [`actor`]: environments, Behavior-π and the adder that ships batches.
+//! * [`experiment`]: grids of methods × targets × seeds, each run a resumable `iob train`.
 //! * [`launch`]: one learner and N actors on this machine, supervised.
 //! * [`status`]: the learner's status as a table, JSON or a progress line.
 //! * [`metrics`]: what the trainer and the learner share (CSV rows, evaluation, seeds).
+//! * [`run_dir`]: a run's folder, its CSV metrics and their [`tensorboard`] mirror.
+//! * [`sources_zoo`]: source policies made for transfer (`iob sources`).
 //! * [`pipeline_bench`]: what shipping transitions costs the actors (`iob bench transport`).
 
 pub mod actor;
 pub mod envs;
+pub mod experiment;
 pub mod launch;
 pub mod learner;
 pub mod metrics;
 pub mod pipeline_bench;
 pub mod rate_limiter;
 pub mod run_dir;
+pub mod sources_zoo;
 pub mod status;
+pub mod tensorboard;
 pub mod trainer;
 
 pub use actor::{ActorOptions, ActorReport, run_actor};
 pub use envs::{POINT_TASK, make_env, make_sources, scripted_policy};
+pub use experiment::{
+    ExperimentOptions, ExperimentReport, GridFilter, Suite, run_experiment, status_table,
+};
 pub use launch::{LaunchOptions, LaunchReport, launch};
 pub use learner::{LearnerOptions, LearnerSummary, resume_learner, run_learner};
 pub use rate_limiter::RateLimiter;

@@ -118,6 +118,9 @@ pub struct MetricsWindow {
     q_max: f64,
     guidance: Vec<f64>,
     guidance_updates: u64,
+    beta_weight: f64,
+    beta_active_share: f64,
+    score_margin: f64,
 }
 
 impl MetricsWindow {
@@ -137,6 +140,9 @@ impl MetricsWindow {
                 *g += f;
             }
             self.guidance_updates += 1;
+            self.beta_weight += m.beta_weight.unwrap_or(0.0);
+            self.beta_active_share += m.beta_active_share.unwrap_or(0.0);
+            self.score_margin += m.score_margin.unwrap_or(0.0);
         }
     }
 
@@ -176,6 +182,13 @@ impl MetricsWindow {
                 "behavior_guided_fraction",
                 self.guided as f64 / self.env_steps.max(1) as f64,
             ));
+        }
+        if !names.is_empty() {
+            // How strongly and how clearly guidance acted (eq. 7's β_s, eq. 6's margin).
+            let g = self.guidance_updates.max(1) as f64;
+            row.push(("beta_weight", self.beta_weight / g));
+            row.push(("beta_active_share", self.beta_active_share / g));
+            row.push(("score_margin", self.score_margin / g));
         }
         // Figure 5: the fraction of states whose guidance was each candidate.
         let fractions = self.guidance_fractions();

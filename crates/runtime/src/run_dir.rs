@@ -1,19 +1,31 @@
 //! A run folder: the resolved config, metrics, checkpoints, logs and a summary, so that a
-//! run can be inspected, resumed or compared after the fact.
+//! run can be inspected, resumed or compared after the fact. Every metrics row goes to a
+//! CSV and, as scalars, to the process's TensorBoard event file (`tensorboard/`).
 
 use std::fs::{self, File, OpenOptions};
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
 
 use anyhow::{Context, Result};
 use iob_config::RunConfig;
 use serde::Serialize;
 use serde::de::DeserializeOwned;
 
+use crate::tensorboard::EventWriter;
+
+/// The one event file of this process, shared by its metrics logs.
+type SharedEvents = Arc<Mutex<EventWriter>>;
+
+/// The CSV column that orders rows: the step of resume, and TensorBoard's x axis.
+const STEP_COLUMN: &str = "env_step";
+
 /// Layout of one run folder.
 #[derive(Debug, Clone)]
 pub struct RunDir {
     root: PathBuf,
+    /// Opened by the first metrics log (or rewind), so that a process writes one file.
+    events: Arc<Mutex<Option<SharedEvents>>>,
 }
 
 impl RunDir {
@@ -33,7 +45,10 @@ impl RunDir {
                     .join(format!("{}-{stamp}", config.run.name))
             }
         };
-        let dir = Self { root };
+        let dir = Self {
+            root,
+            events: Arc::default(),
+        };
         for sub in [dir.root.clone(), dir.checkpoints(), dir.logs()] {
             fs::create_dir_all(&sub)
                 .with_context(|| format!("cannot create run folder {}", sub.display()))?;
@@ -51,6 +66,7 @@ impl RunDir {
         );
         Ok(Self {
             root: root.to_owned(),
+            events: Arc::default(),
         })
     }
 
@@ -65,6 +81,58 @@ impl RunDir {
     }
     pub fn metrics_path(&self, name: &str) -> PathBuf {
         self.root.join(format!("{name}.csv"))
+    }
+    pub fn tensorboard(&self) -> PathBuf {
+        self.root.join("tensorboard")
+    }
+
+    /// The metrics log `<name>.csv`, whose rows are also written to this process's
+    /// TensorBoard event file as scalars `<name>/<column>` at step `env_step`.
+    pub fn metrics_log(&self, name: &str) -> Result<CsvLog> {
+        let mut log = CsvLog::open(self.metrics_path(name))?;
+        log.mirror = Some((name.to_owned(), self.events(0)?));
+        Ok(log)
+    }
+
+    /// Before a resume from the checkpoint at `env_step` (and before any
+    /// [`Self::metrics_log`]): drops the CSV rows logged after it (the resumed process logs
+    /// those steps again), and opens the event file with a session start just after it, so
+    /// that TensorBoard drops those rows of the older files too. The metrics then read as
+    /// if the run never stopped.
+    pub fn rewind_metrics(&self, env_step: u64) -> Result<()> {
+        anyhow::ensure!(
+            self.events
+                .lock()
+                .unwrap_or_else(|p| p.into_inner())
+                .is_none(),
+            "metrics of {} rewound after they were opened",
+            self.root.display()
+        );
+        let entries = fs::read_dir(&self.root)
+            .with_context(|| format!("cannot list run folder {}", self.root.display()))?;
+        for entry in entries {
+            let path = entry?.path();
+            if path.extension().is_some_and(|e| e == "csv") {
+                truncate_csv_after(&path, env_step)?;
+            }
+        }
+        self.events(env_step + 1)?;
+        Ok(())
+    }
+
+    /// This process's event file, opened on first use with its session start at
+    /// `session_start` (see [`EventWriter::create`]).
+    fn events(&self, session_start: u64) -> Result<SharedEvents> {
+        let mut slot = self.events.lock().unwrap_or_else(|p| p.into_inner());
+        if let Some(events) = &*slot {
+            return Ok(events.clone());
+        }
+        let hostname = crate::actor::hostname();
+        let writer = EventWriter::create(&self.tensorboard(), &hostname, session_start)?;
+        tracing::debug!(path = %writer.path().display(), "TensorBoard event file");
+        let events = Arc::new(Mutex::new(writer));
+        *slot = Some(events.clone());
+        Ok(events)
     }
 
     /// Writes `summary.json` atomically.
@@ -153,12 +221,50 @@ pub fn read_checkpoint_state<T: DeserializeOwned>(
     })
 }
 
+/// Keeps the header of the CSV at `path` and the rows whose `env_step` is at most
+/// `env_step`, rewriting it atomically when that drops any. A torn last line (a process
+/// killed mid-write) is dropped too; a CSV without an `env_step` column is left alone.
+fn truncate_csv_after(path: &Path, env_step: u64) -> Result<()> {
+    let text =
+        fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    // Only lines ended by a newline were written whole.
+    let whole = &text[..text.rfind('\n').map_or(0, |i| i + 1)];
+    let mut lines = whole.lines();
+    let Some(header) = lines.next() else {
+        return Ok(());
+    };
+    let columns = header.split(',').count();
+    let Some(step_at) = header.split(',').position(|c| c == STEP_COLUMN) else {
+        return Ok(());
+    };
+    let keep = |line: &str| {
+        let fields: Vec<&str> = line.split(',').collect();
+        fields.len() == columns
+            && fields[step_at]
+                .parse::<f64>()
+                .is_ok_and(|t| t <= env_step as f64)
+    };
+    let kept: Vec<&str> = lines.filter(|l| keep(l)).collect();
+    let mut out = String::with_capacity(text.len());
+    for line in std::iter::once(header).chain(kept) {
+        out.push_str(line);
+        out.push('\n');
+    }
+    if out != text {
+        tracing::info!(path = %path.display(), env_step, "dropping metrics rows logged after the checkpoint");
+        write_atomic(path, out.as_bytes())?;
+    }
+    Ok(())
+}
+
 /// Append-only CSV of one kind of record; the header comes from the first row's keys and
 /// every later row must have the same keys. Flushed after each row so a crash loses nothing.
 pub struct CsvLog {
     path: PathBuf,
     out: BufWriter<File>,
     columns: Option<Vec<String>>,
+    /// The CSV's name and the event file its rows are mirrored to ([`RunDir::metrics_log`]).
+    mirror: Option<(String, SharedEvents)>,
 }
 
 impl CsvLog {
@@ -177,6 +283,7 @@ impl CsvLog {
             path,
             out: BufWriter::new(file),
             columns: existing_header,
+            mirror: None,
         })
     }
 
@@ -202,7 +309,26 @@ impl CsvLog {
         writeln!(self.out, "{}", values.join(","))?;
         self.out
             .flush()
-            .with_context(|| format!("cannot write {}", self.path.display()))
+            .with_context(|| format!("cannot write {}", self.path.display()))?;
+        if let Some((name, events)) = &self.mirror {
+            let step = row
+                .iter()
+                .find(|(k, _)| *k == STEP_COLUMN)
+                .map(|(_, v)| *v as u64)
+                .with_context(|| {
+                    format!(
+                        "metrics row for {} has no {STEP_COLUMN} column, TensorBoard's step",
+                        self.path.display()
+                    )
+                })?;
+            let scalars = row
+                .iter()
+                .filter(|(k, _)| *k != STEP_COLUMN)
+                .map(|(k, v)| (format!("{name}/{k}"), *v));
+            let mut events = events.lock().unwrap_or_else(|p| p.into_inner());
+            events.write_scalars(step, scalars)?;
+        }
+        Ok(())
     }
 }
 
@@ -233,6 +359,42 @@ mod tests {
             fs::read_to_string(&path).unwrap(),
             "step,loss\n1,0.5\n2,0.25\n"
         );
+    }
+
+    #[test]
+    fn rewinding_drops_rows_after_the_checkpoint_and_marks_a_restart() {
+        let dir = tempfile::tempdir().unwrap();
+        let run = RunDir::create(&RunConfig::default(), Some(&dir.path().join("r"))).unwrap();
+        let write = |name: &str, text: &str| fs::write(run.root().join(name), text).unwrap();
+        // A torn last line, as a process killed mid-write leaves it.
+        write(
+            "eval.csv",
+            "env_step,success_rate\n100,0\n200,0.5\n300,1\n30",
+        );
+        write("other.csv", "a,b\n900,1\n");
+        run.rewind_metrics(200).unwrap();
+        let read = |name: &str| fs::read_to_string(run.root().join(name)).unwrap();
+        assert_eq!(read("eval.csv"), "env_step,success_rate\n100,0\n200,0.5\n");
+        assert_eq!(
+            read("other.csv"),
+            "a,b\n900,1\n",
+            "no env_step column: untouched"
+        );
+        // The event file holds the version record and then the session start, at step 201.
+        let files: Vec<_> = fs::read_dir(run.tensorboard()).unwrap().collect();
+        assert_eq!(files.len(), 1);
+        let bytes = fs::read(files[0].as_ref().unwrap().path()).unwrap();
+        let first = 8
+            + 4
+            + usize::try_from(u64::from_le_bytes(bytes[..8].try_into().unwrap())).unwrap()
+            + 4;
+        // Event { wall_time: 1 (fixed64), step: 2 = 201, session_log: 7 { status: START } }
+        let second = &bytes[first + 12..bytes.len() - 4];
+        assert_eq!(second[0], 0x09, "wall_time first");
+        assert_eq!(&second[9..], &[0x10, 0xc9, 0x01, 0x3a, 2, 0x08, 1]);
+        // The file is open now: a second rewind would come too late to mark the restart.
+        run.metrics_log("eval").unwrap();
+        assert!(run.rewind_metrics(100).is_err());
     }
 
     #[test]

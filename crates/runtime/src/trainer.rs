@@ -67,6 +67,9 @@ pub struct TrainSummary {
     pub final_mean_return: Option<f64>,
     /// Whether the run stopped early (Ctrl-C / SIGTERM) after a final checkpoint.
     pub interrupted: bool,
+    /// Whether an evaluation reached `run.stop_at_success` before the budget was spent.
+    #[serde(default)]
+    pub stopped_at_success: bool,
 }
 
 /// Trains from scratch into a new run folder.
@@ -146,6 +149,8 @@ impl Trainer {
                 .load_checkpoint(path)
                 .with_context(|| format!("cannot resume from {}", path.display()))?;
             state = read_state(&run.checkpoints(), &agent)?;
+            // Rows logged after the checkpoint are logged again by this run.
+            run.rewind_metrics(state.env_steps)?;
         }
         let envs = VecEnv::new(envs, boundary_seed(config.run.seed, state.env_steps))?;
         let eval_env = make_env(&config.env.task)?;
@@ -176,14 +181,14 @@ impl Trainer {
         let cfg = self.config.clone();
         let total = cfg.run.total_env_steps;
         let progress = progress_bar(options.progress, total, self.state.env_steps);
-        let mut update_log = CsvLog::open(self.run.metrics_path("updates"))?;
-        let mut eval_log = CsvLog::open(self.run.metrics_path("eval"))?;
-        let mut episode_log = CsvLog::open(self.run.metrics_path("episodes"))?;
+        let mut update_log = self.run.metrics_log("updates")?;
+        let mut eval_log = self.run.metrics_log("eval")?;
+        let mut episode_log = self.run.metrics_log("episodes")?;
         let mut window = MetricsWindow::default();
         let started = Instant::now();
         let start_steps = self.state.env_steps;
         let mut next_checkpoint = next_multiple(self.state.env_steps, cfg.run.checkpoint_every);
-        let mut interrupted = false;
+        let (mut interrupted, mut stopped_at_success) = (false, false);
         tracing::info!(
             run = %self.run.root().display(), task = %cfg.env.task, algorithm = ?cfg.agent.algorithm,
             from_step = self.state.env_steps, "training"
@@ -199,6 +204,17 @@ impl Trainer {
             {
                 let r = self.evaluate(t, &mut eval_log)?;
                 progress.set_message(format!("success {:.2}", r.success_rate));
+                // Stops at once (the evaluated actor is the one exported), so the final
+                // checkpoint may fall mid-episode, as one at the end of the budget may.
+                if cfg.run.stop_at_success.is_some_and(|s| r.success_rate >= s) && t < total {
+                    stopped_at_success = true;
+                    tracing::info!(
+                        env_step = t,
+                        success = r.success_rate,
+                        "reached run.stop_at_success"
+                    );
+                    break;
+                }
             }
             if t / cfg.run.log_every > (t - self.envs.len() as u64) / cfg.run.log_every {
                 let elapsed = started.elapsed().as_secs_f64().max(1e-9);
@@ -257,6 +273,7 @@ impl Trainer {
             final_success_rate: final_eval.map(|r| r.success_rate),
             final_mean_return: final_eval.map(|r| r.mean_return),
             interrupted,
+            stopped_at_success,
         };
         self.run.write_summary(&summary)?;
         Ok(summary)

@@ -1,0 +1,39 @@
+//! `iob report`: forward transfer, tables and plots of a folder of runs (see `iob-report`).
+
+use std::io::Write;
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+
+#[derive(clap::Args)]
+pub struct ReportArgs {
+    /// Folder searched recursively for run folders (those holding a config.toml)
+    dir: PathBuf,
+    /// Where report.md, report.json and the figures go [default: DIR/report]
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Print the numbers as one JSON object on stdout and write no files
+    #[arg(long)]
+    json: bool,
+    /// Method that forward transfer is measured against
+    #[arg(long, default_value = "sac")]
+    reference: String,
+}
+
+pub fn run(args: ReportArgs) -> Result<()> {
+    let out = args.out.unwrap_or_else(|| args.dir.join("report"));
+    let report = iob_report::analyse(&args.dir, &args.reference, Some(&out))?;
+    for warning in report.warnings() {
+        eprintln!("warning: {warning}");
+    }
+    let mut stdout = std::io::stdout().lock();
+    if args.json {
+        let json = serde_json::to_string_pretty(&report.summary.to_json())?;
+        writeln!(stdout, "{json}").context("cannot write to stdout")?;
+    } else {
+        let markdown = report.write(&out)?;
+        write!(stdout, "{markdown}").context("cannot write to stdout")?;
+        eprintln!("report written to {}", out.display());
+    }
+    Ok(())
+}
