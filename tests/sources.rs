@@ -63,6 +63,10 @@ fn a_distilled_push_source_loads_as_a_checkpoint_and_fits_the_expert_better() {
     ] {
         assert!(record[key].is_number(), "{key} in {record}");
     }
+    assert_eq!(
+        record["mean_sigma_per_dim"].as_array().unwrap().len(),
+        ACTION_DIM
+    );
     let sigma = record["mean_sigma"].as_f64().unwrap();
     assert!(
         (0.05..7.4).contains(&sigma),

@@ -62,6 +62,8 @@ pub struct DistillRecord {
     pub mean_return: f64,
     /// Mean of `exp(log_std)` (pre-tanh) at the states the evaluation visited.
     pub mean_sigma: f64,
+    /// The same per action dimension (x, y, z, gripper).
+    pub mean_sigma_per_dim: Vec<f64>,
     pub eval_episodes: usize,
     pub seed: u64,
     pub hidden: Vec<usize>,
@@ -95,7 +97,7 @@ pub fn distill_source(req: &DistillRequest) -> Result<DistillRecord> {
         .with_context(|| format!("cannot write {}", req.out.display()))?;
     // Evaluate the file as written, the way a `kind = "checkpoint"` source is loaded.
     let source = load_source(&req.out)?;
-    let mut sigma = (0.0, 0usize);
+    let (mut sigma_sums, mut states) = ([0.0; ACTION_DIM], 0usize);
     let eval = rollout_with(
         &req.task,
         "distilled",
@@ -103,8 +105,10 @@ pub fn distill_source(req: &DistillRequest) -> Result<DistillRecord> {
         req.seed,
         &mut |obs| {
             let (action, log_std) = deterministic_action(&source, obs)?;
-            sigma.0 += log_std.iter().map(|l| f64::from(l.exp())).sum::<f64>();
-            sigma.1 += log_std.len();
+            for (sum, l) in sigma_sums.iter_mut().zip(&log_std) {
+                *sum += f64::from(l.exp());
+            }
+            states += 1;
             Ok(action)
         },
     )?;
@@ -118,7 +122,8 @@ pub fn distill_source(req: &DistillRequest) -> Result<DistillRecord> {
         wall_seconds: started.elapsed().as_secs_f64(),
         success_rate: eval.success_rate,
         mean_return: eval.mean_return,
-        mean_sigma: sigma.0 / sigma.1.max(1) as f64,
+        mean_sigma: sigma_sums.iter().sum::<f64>() / (ACTION_DIM * states.max(1)) as f64,
+        mean_sigma_per_dim: sigma_sums.map(|s| s / states.max(1) as f64).to_vec(),
         eval_episodes: req.eval_episodes,
         seed: req.seed,
         hidden: req.hidden.clone(),
