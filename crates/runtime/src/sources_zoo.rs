@@ -199,6 +199,8 @@ pub struct SourceEval {
 /// `iob sources eval`: runs `source` (a file written by `iob`, or `scripted:TASK`)
 /// deterministically on `task` for `episodes` episodes seeded `seed`.
 pub fn eval_source(source: &str, task: &str, episodes: usize, seed: u64) -> Result<SourceEval> {
+    // One state at a time: a libtorch thread pool only adds contention.
+    iob_agent::set_threads(1);
     let summary: RolloutSummary = if let Some(script_task) = source.strip_prefix("scripted:") {
         iob_metaworld::cli::rollout(
             task,
