@@ -100,6 +100,8 @@ pub enum RunState {
     Done { env_steps: u64 },
     /// A checkpoint to resume from (`step`: its env step, when its counters are readable).
     Partial { step: Option<u64>, total: u64 },
+    /// A `train` child of some grid is working in the folder now (`pid`).
+    Running { pid: u32 },
     /// A folder with neither: the run died before its first checkpoint.
     Crashed,
     /// No folder yet.
@@ -115,6 +117,7 @@ impl fmt::Display for RunState {
                 total,
             } => write!(f, "partial (step {step} of {total})"),
             RunState::Partial { step: None, total } => write!(f, "partial (step ? of {total})"),
+            RunState::Running { pid } => write!(f, "running (pid {pid})"),
             RunState::Crashed => write!(f, "pending (crashed before its first checkpoint)"),
             RunState::Pending => write!(f, "pending"),
         }
@@ -400,8 +403,37 @@ pub fn deep_merge(base: &mut toml::Table, over: &toml::Table) {
     }
 }
 
+/// Where a grid notes the pid of the `train` child it started in a run folder, so that a
+/// second grid on the same suite leaves that run alone; removed when the child exits.
+const RUNNING_FILE: &str = "running.pid";
+
+/// The pid of a live `train` child working in `dir`. A file left by a grid that died is
+/// ignored: its pid is gone, or now belongs to a process that is not training this run.
+fn live_child(dir: &Path) -> Option<u32> {
+    let pid: u32 = fs::read_to_string(dir.join(RUNNING_FILE))
+        .ok()?
+        .trim()
+        .parse()
+        .ok()?;
+    let cmdline = fs::read(format!("/proc/{pid}/cmdline")).ok()?;
+    let cmdline = String::from_utf8_lossy(&cmdline);
+    // `<target>/<method>/seed-<n>`: the same whatever folder the other grid ran from.
+    let tail: PathBuf = dir
+        .components()
+        .rev()
+        .take(3)
+        .collect::<Vec<_>>()
+        .into_iter()
+        .rev()
+        .collect();
+    (cmdline.contains("train") && cmdline.contains(&*tail.to_string_lossy())).then_some(pid)
+}
+
 /// What the run folder `dir` holds, for a run of `total` env steps.
 pub fn run_state(dir: &Path, total: u64) -> RunState {
+    if let Some(pid) = live_child(dir) {
+        return RunState::Running { pid };
+    }
     let summary = fs::read_to_string(dir.join("summary.json"))
         .ok()
         .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok());
@@ -464,6 +496,13 @@ fn plan(suite: &Suite, filter: &GridFilter) -> Result<Vec<(PlannedRun, RunState,
                         suite.path.display()
                     );
                 }
+                Action::Skip
+            }
+            RunState::Running { pid } => {
+                eprintln!(
+                    "warning: {} is being trained by pid {pid} (another grid?); left alone",
+                    run.dir.display()
+                );
                 Action::Skip
             }
             RunState::Pending => Action::Start,
@@ -595,7 +634,7 @@ fn count_states(plans: &[(PlannedRun, RunState, Action)]) -> String {
         "{} runs ({} done, {} partial, {} pending)",
         plans.len(),
         count(|s| matches!(s, RunState::Done { .. })),
-        count(|s| matches!(s, RunState::Partial { .. })),
+        count(|s| matches!(s, RunState::Partial { .. } | RunState::Running { .. })),
         count(|s| matches!(s, RunState::Pending | RunState::Crashed)),
     )
 }
@@ -840,6 +879,10 @@ fn start_run(
         .stderr(err)
         .spawn()
         .with_context(|| format!("cannot start {}", exe.display()))?;
+    write_atomic(
+        &run.dir.join(RUNNING_FILE),
+        child.id().to_string().as_bytes(),
+    )?;
     let verb = if action == Action::Resume {
         "resumed"
     } else {
@@ -882,6 +925,7 @@ fn finish_run(
     began: Instant,
     report: &mut ExperimentReport,
 ) {
+    let _ = fs::remove_file(run.dir.join(RUNNING_FILE));
     let log = train_log(&run.dir);
     let took = human_duration(began.elapsed());
     let summary = fs::read_to_string(run.dir.join("summary.json"))
@@ -1168,6 +1212,30 @@ mod tests {
         assert_eq!(run_state(&run, 100), RunState::Done { env_steps: 100 });
         // The same folder is not done for a larger budget.
         assert!(matches!(run_state(&run, 200), RunState::Partial { .. }));
+    }
+
+    #[test]
+    fn a_run_another_grid_is_training_is_left_alone_and_a_stale_pid_file_is_not() {
+        let dir = tempfile::tempdir().unwrap();
+        let run = dir.path().join("hammer-v3/iob/seed-1");
+        fs::create_dir_all(&run).unwrap();
+        // A live process whose command line is `... train <run folder>`.
+        let mut child = Command::new("sh")
+            .args(["-c", "sleep 30", "train"])
+            .arg(&run)
+            .spawn()
+            .unwrap();
+        fs::write(run.join(RUNNING_FILE), child.id().to_string()).unwrap();
+        let state = run_state(&run, 100);
+        assert_eq!(state, RunState::Running { pid: child.id() });
+        assert_eq!(state.to_string(), format!("running (pid {})", child.id()));
+        child.kill().unwrap();
+        child.wait().unwrap();
+        // Its pid is gone: the folder reads as what it holds (no checkpoint: crashed).
+        assert_eq!(run_state(&run, 100), RunState::Crashed);
+        // A pid that is alive but not training this run (this test process) is ignored too.
+        fs::write(run.join(RUNNING_FILE), std::process::id().to_string()).unwrap();
+        assert_eq!(run_state(&run, 100), RunState::Crashed);
     }
 
     #[test]
