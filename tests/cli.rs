@@ -46,3 +46,23 @@ fn unknown_subcommand_is_a_usage_error_not_a_panic() {
         "{err}"
     );
 }
+
+/// `iob ... | head`: a reader that goes away ends the program quietly (SIGPIPE), never
+/// with a panic message.
+#[test]
+fn a_closed_stdout_pipe_ends_the_program_without_a_panic() {
+    use std::os::unix::process::ExitStatusExt;
+    use std::process::Stdio;
+    let mut child = iob()
+        .args(["env", "list"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    drop(child.stdout.take()); // the reader is gone before the program writes
+    let out = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!err.contains("internal error"), "{err}");
+    const SIGPIPE: i32 = 13; // on Linux
+    assert_eq!(out.status.signal(), Some(SIGPIPE), "{:?}", out.status);
+}

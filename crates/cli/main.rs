@@ -60,6 +60,12 @@ enum Command {
 }
 
 fn main() -> std::process::ExitCode {
+    // `iob ... | head` must end quietly when the reader goes away, as other command-line
+    // tools do, not panic in println!: Rust ignores SIGPIPE by default.
+    // SAFETY: restoring a signal's default disposition before any thread starts.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
     // A bug must still read as a message, not a backtrace; RUST_BACKTRACE=1 brings it back.
     if std::env::var_os("RUST_BACKTRACE").is_none() {
         std::panic::set_hook(Box::new(|info| {
