@@ -256,10 +256,17 @@ fn read_guidance(path: &Path) -> Result<Option<GuidanceLog>> {
     }
     Ok(Some(GuidanceLog {
         candidates: columns.iter().map(|(_, n)| n.clone()).collect(),
+        // Windows before guidance started log all fractions as 0: not part of Figure 5.
         rows: table
             .rows
             .iter()
-            .map(|r| (r[step] as u64, columns.iter().map(|&(i, _)| r[i]).collect()))
+            .map(|r| {
+                (
+                    r[step] as u64,
+                    columns.iter().map(|&(i, _)| r[i]).collect::<Vec<_>>(),
+                )
+            })
+            .filter(|(_, fractions)| fractions.iter().sum::<f64>() > 0.0)
             .collect(),
     }))
 }
@@ -372,7 +379,7 @@ mod tests {
         write(
             d,
             "updates.csv",
-            "env_step,alpha,guidance_reach-v3,guidance_target\n100,0.1,0.25,0.75\n",
+            "env_step,alpha,guidance_reach-v3,guidance_target\n50,0.1,0,0\n100,0.1,0.25,0.75\n",
         );
         let run = read_run(d).unwrap();
         assert_eq!(
