@@ -174,7 +174,7 @@ pub struct AgentConfig {
     /// Initial entropy weight α.
     pub init_alpha: f64,
     /// Adam learning rate of log α; `None` means `learning_rate`. How fast α falls sets
-    /// the phase a scaled-down budget is in (README, "Scaling the protocol").
+    /// the phase a scaled-down budget is in (docs/transfer.md, "Scaling the protocol").
     pub alpha_learning_rate: Option<f64>,
     /// Target entropy; `None` means −|A|.
     pub target_entropy: Option<f64>,
