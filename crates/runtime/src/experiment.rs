@@ -1219,13 +1219,19 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let run = dir.path().join("hammer-v3/iob/seed-1");
         fs::create_dir_all(&run).unwrap();
-        // A live process whose command line is `... train <run folder>`.
+        // A live process whose command line is `... train <run folder>`; the `; true` keeps
+        // the shell from exec'ing `sleep` in its place (which would change the command line).
         let mut child = Command::new("sh")
-            .args(["-c", "sleep 30", "train"])
+            .args(["-c", "sleep 30; true", "train"])
             .arg(&run)
             .spawn()
             .unwrap();
         fs::write(run.join(RUNNING_FILE), child.id().to_string()).unwrap();
+        // The child's command line is its own only once it has exec'd: wait for that.
+        let began = std::time::Instant::now();
+        while run_state(&run, 100) == RunState::Crashed && began.elapsed().as_secs() < 5 {
+            std::thread::sleep(std::time::Duration::from_millis(10));
+        }
         let state = run_state(&run, 100);
         assert_eq!(state, RunState::Running { pid: child.id() });
         assert_eq!(state.to_string(), format!("running (pid {})", child.id()));
