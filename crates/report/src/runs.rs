@@ -205,14 +205,22 @@ fn read_config(path: &Path) -> Result<RunKeys> {
     })
 }
 
-fn read_experiment_method(path: &Path) -> Result<Option<String>> {
+/// A JSON file that a run folder may lack (`None` then); unreadable or bad JSON is an error.
+fn read_optional_json(path: &Path) -> Result<Option<serde_json::Value>> {
     if !path.is_file() {
         return Ok(None);
     }
     let text =
         fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
-    let value: serde_json::Value =
-        serde_json::from_str(&text).with_context(|| format!("{} is not JSON", path.display()))?;
+    serde_json::from_str(&text)
+        .map(Some)
+        .with_context(|| format!("{} is not JSON", path.display()))
+}
+
+fn read_experiment_method(path: &Path) -> Result<Option<String>> {
+    let Some(value) = read_optional_json(path)? else {
+        return Ok(None);
+    };
     match value.get("method").and_then(|m| m.as_str()) {
         Some(method) => Ok(Some(method.to_owned())),
         None => bail!("{} has no string `method`", path.display()),
@@ -226,13 +234,9 @@ struct SummaryKeys {
 }
 
 fn read_summary(path: &Path) -> Result<Option<SummaryKeys>> {
-    if !path.is_file() {
+    let Some(value) = read_optional_json(path)? else {
         return Ok(None);
-    }
-    let text =
-        fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
-    let value: serde_json::Value =
-        serde_json::from_str(&text).with_context(|| format!("{} is not JSON", path.display()))?;
+    };
     Ok(Some(SummaryKeys {
         env_steps: value.get("env_steps").and_then(|v| v.as_u64()).unwrap_or(0),
         interrupted: value
