@@ -31,7 +31,7 @@ pub enum BenchCommand {
         /// Intra-op threads (0: one per core)
         #[arg(long, default_value_t = 0)]
         threads: usize,
-        /// Arithmetic of the no-grad guidance scoring: fp32 or bf16
+        /// Arithmetic of the no-grad guidance scoring: fp32, bf16 or auto (bf16 where native)
         #[arg(long, default_value = "fp32")]
         guidance_precision: iob_agent::Precision,
         /// Print one JSON line

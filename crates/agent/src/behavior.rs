@@ -250,7 +250,7 @@ impl BehaviorPolicy {
             device,
             rng: rng_for(seed, stream::ACT),
             version: None,
-            precision: cfg.guidance_precision,
+            precision: guidance::resolve(cfg.guidance_precision, device),
         })
     }
 
@@ -272,7 +272,7 @@ impl BehaviorPolicy {
     }
 
     pub fn set_precision(&mut self, precision: Precision) {
-        self.precision = precision;
+        self.precision = guidance::resolve(precision, self.device);
     }
 
     /// Algorithm 1 at a batch of states; `env_step` gates random steps and guidance.

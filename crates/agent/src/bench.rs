@@ -108,6 +108,7 @@ pub fn bench_learner(
         .collect();
     let mut agent = Agent::new(&cfg, obs_dim, act_dim, srcs, device, 0)?;
     agent.set_guidance_precision(precision);
+    let precision = agent.guidance_precision();
     let mut rng = rng_for(1, 0);
     use rand::Rng;
     let vec = |n: usize, rng: &mut rand_chacha::ChaCha8Rng| {

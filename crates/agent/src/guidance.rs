@@ -3,13 +3,34 @@
 //! `E_{a~π(·|s)}[min_k Q_θk(s, a) - α log π(a|s)]` with M sampled actions, and the best one
 //! is the guidance policy π_g(·|s). No gradients flow through the selection.
 
-use tch::{Kind, Tensor};
+use tch::{Device, Kind, Tensor};
 
 use crate::ensemble::Ensemble;
 use crate::policy::TanhGaussian;
 
 /// Arithmetic used for the critic forward of the guidance scores (`agent.guidance_precision`).
 pub use iob_config::GuidancePrecision as Precision;
+
+/// Whether `device` computes bfloat16 matmuls natively: a CUDA device, or an x86 CPU with
+/// AVX512-BF16 (which every CPU with AMX also has). Elsewhere libtorch emulates bf16.
+pub fn native_bf16(device: Device) -> bool {
+    match device {
+        Device::Cuda(_) => true,
+        #[cfg(target_arch = "x86_64")]
+        Device::Cpu => std::arch::is_x86_feature_detected!("avx512bf16"),
+        _ => false,
+    }
+}
+
+/// The precision `precision` means on `device`: `Auto` becomes `Bf16` where
+/// [`native_bf16`] holds and `Fp32` elsewhere; the others are kept.
+pub fn resolve(precision: Precision, device: Device) -> Precision {
+    match precision {
+        Precision::Auto if native_bf16(device) => Precision::Bf16,
+        Precision::Auto => Precision::Fp32,
+        fixed => fixed,
+    }
+}
 
 /// The candidate set Π^s of eq. 5 at a batch of states: `[C, B, A]` with the sources first
 /// (`C = n + 1`) and the target policy last.
@@ -55,8 +76,8 @@ pub fn scores(
     alpha: f64,
     precision: Precision,
 ) -> Tensor {
-    tch::no_grad(|| match precision {
-        Precision::Fp32 => raw_scores(critics, obs, candidates, noise, alpha),
+    tch::no_grad(|| match resolve(precision, obs.device()) {
+        Precision::Fp32 | Precision::Auto => raw_scores(critics, obs, candidates, noise, alpha),
         Precision::Bf16 => {
             let low = critics.to_kind(Kind::BFloat16);
             let mut score = raw_scores(&low, obs, candidates, noise, alpha);
@@ -211,6 +232,26 @@ mod tests {
             mean: Tensor::from_slice(mean).view([3, 4, 1]),
             log_std: Tensor::from_slice(log_std).view([3, 4, 1]),
         }
+    }
+
+    #[test]
+    fn auto_precision_is_bf16_only_where_the_hardware_has_it() {
+        let cpu = resolve(Precision::Auto, Device::Cpu);
+        let expected = if native_bf16(Device::Cpu) {
+            Precision::Bf16
+        } else {
+            Precision::Fp32
+        };
+        assert_eq!(cpu, expected);
+        assert_eq!(resolve(Precision::Auto, Device::Cuda(0)), Precision::Bf16);
+        for fixed in [Precision::Fp32, Precision::Bf16] {
+            assert_eq!(
+                resolve(fixed, Device::Cpu),
+                fixed,
+                "an explicit choice is kept"
+            );
+        }
+        assert_eq!("auto".parse::<Precision>(), Ok(Precision::Auto));
     }
 
     #[test]

@@ -178,7 +178,7 @@ impl Agent {
             act_rng: rng_for(seed, stream::ACT),
             updates: 0,
             env_steps: 0,
-            precision: cfg.guidance_precision,
+            precision: guidance::resolve(cfg.guidance_precision, device),
         })
     }
 
@@ -211,9 +211,15 @@ impl Agent {
     pub fn alpha(&self) -> f64 {
         self.log_alpha.double_value(&[0]).exp()
     }
-    /// Precision of the no-grad guidance scoring (fp32 by default).
+    /// Precision of the no-grad guidance scoring (fp32 by default; `Auto` is resolved
+    /// for this agent's device).
     pub fn set_guidance_precision(&mut self, precision: Precision) {
-        self.precision = precision;
+        self.precision = guidance::resolve(precision, self.device);
+    }
+
+    /// The precision the guidance scoring runs in (never `Auto`).
+    pub fn guidance_precision(&self) -> Precision {
+        self.precision
     }
 
     /// The target entropy H̄: the configured value, or −|A|.

@@ -103,13 +103,16 @@ pub enum Algorithm {
 /// Arithmetic of the no-grad guidance scoring (eq. 6). `Bf16` runs those critic
 /// matmuls in bfloat16 (AMX on recent Xeons) and rescoring near-ties in fp32; everything
 /// with gradients stays fp32. The test suite checks bf16 picks the same guidance as fp32 on
-/// at least 99% of states.
+/// at least 99% of states. `Auto` is bf16 where the hardware has bf16 arithmetic (a CUDA
+/// device, or a CPU with AVX512-BF16, which every AMX CPU has) and fp32 elsewhere: on a CPU
+/// without it, bf16 is emulated and several times slower than fp32.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum GuidancePrecision {
     #[default]
     Fp32,
     Bf16,
+    Auto,
 }
 
 impl std::str::FromStr for GuidancePrecision {
@@ -118,8 +121,9 @@ impl std::str::FromStr for GuidancePrecision {
         match s {
             "fp32" | "f32" => Ok(Self::Fp32),
             "bf16" => Ok(Self::Bf16),
+            "auto" => Ok(Self::Auto),
             other => Err(format!(
-                "unknown precision `{other}` (expected fp32 or bf16)"
+                "unknown precision `{other}` (expected fp32, bf16 or auto)"
             )),
         }
     }
@@ -193,7 +197,8 @@ pub struct AgentConfig {
     pub guidance_samples: usize,
     /// Environment steps before guidance is used (the paper: 0.25M).
     pub guidance_start: u64,
-    /// Arithmetic of the guidance scoring: `fp32` (exact, the default) or `bf16`.
+    /// Arithmetic of the guidance scoring: `fp32` (exact, the default), `bf16`, or `auto`
+    /// (bf16 where the hardware computes it natively, else fp32).
     pub guidance_precision: GuidancePrecision,
     /// Environment steps of uniformly random actions before the policy acts.
     pub random_steps: u64,
