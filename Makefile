@@ -6,11 +6,12 @@ SHELL := /bin/bash
 CARGO ?= cargo
 IOB := target/release/iob
 
-.PHONY: setup build run test lint parity parity-reference bench bench-env curve sources clean-cache help
+.PHONY: setup build run test test-fast lint parity parity-reference bench bench-env curve sources clean-cache help
 
 help:
 	@echo "make run     train IOB with a learner and 2 actors (configs/quickstart.toml)"
-	@echo "make test    format check, clippy, and the whole test suite"
+	@echo "make test    format check, clippy, and the whole test suite (what CI runs)"
+	@echo "make test-fast  unit tests and the quick integration tests, for the edit-test loop"
 	@echo "make setup   install libtorch, MuJoCo and the Meta-World reference (idempotent)"
 	@echo "make parity  the full Meta-World parity harness (all tasks, many seeds) and success rates"
 	@echo "make parity-reference  success rates vs Python Meta-World on its pinned MuJoCo 3.3.0"
@@ -34,6 +35,14 @@ lint: setup
 
 test: lint
 	$(CARGO) test --release --workspace --lib --bins --tests
+
+# The edit-test loop: every crate's unit tests plus the integration tests that need no
+# training run, no second process and no Python (the full suite is `make test`).
+test-fast: setup
+	$(CARGO) test --release --workspace --lib --bins
+	$(CARGO) test --release -p iob-agent --test core
+	$(CARGO) test --release -p iob-runtime --test rejects
+	$(CARGO) test --release -p iob --test cli --test report --test scripted_policies
 
 parity: build
 	"$$(bash deploy/setup.sh --print-python)" tests/parity/parity.py --iob $(IOB) --seeds 50 --steps 200

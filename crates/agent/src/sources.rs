@@ -296,6 +296,14 @@ mod tests {
         assert!((out.mean[2].tanh() + 0.2).abs() < 1e-6);
         assert!(out.log_std.iter().all(|&l| (l - 0.3f32.ln()).abs() < 1e-6));
         assert!(s.gaussian(&[0.0; 3], 2).is_err());
+        // atanh(±1) is infinite, and a Gaussian needs σ > 0: refused, NaN included.
+        let make = |sigma: f64, clip: f64| {
+            ScriptedSource::new("x", 2, 2, sigma, clip, Box::new(|_: &[f64]| vec![0.0; 2]))
+        };
+        for (sigma, clip) in [(0.3, 1.0), (0.3, f64::NAN), (0.0, 0.9), (f64::NAN, 0.9)] {
+            let err = make(sigma, clip).err().expect("refused").to_string();
+            assert!(err.contains("sigma") && err.contains("clip"), "{err}");
+        }
     }
 
     #[test]

@@ -9,8 +9,9 @@
 //!   policy and expecting success, and the policies themselves are checked against Python's
 //!   `get_action` (`tests/scripted_policies.rs`).
 //! * **Source policies for transfer** (IOB, `shared/paper/IOB.tex`): a deterministic
-//!   action is not a distribution, so [`GaussianSource`] wraps a policy as a pre-tanh
-//!   diagonal Gaussian that the agent can sample from and score.
+//!   action is not a distribution, so the agent's `ScriptedSource` (crate `iob-agent`)
+//!   wraps a policy as a pre-tanh diagonal Gaussian `N(atanh(clip(a, ±c)), σ²)` that it can
+//!   sample from and score.
 //!
 //! The code mirrors the Python structure (`_parse_obs`, `_desired_pos`, `_grab_effort`,
 //! `move`) and its float64 operation order, so that a reader can check it line by line and
@@ -103,8 +104,9 @@ pub struct UnknownPolicy {
     pub task: String,
 }
 
-/// Default for [`GaussianSource`]'s clip `c`: atanh(0.9) ≈ 1.47, so a saturated scripted
-/// action becomes a mean that tanh maps back to ±0.9.
+/// Default clip `c` of a scripted source `N(atanh(clip(a, ±c)), σ²)`: atanh(0.9) ≈ 1.47,
+/// so a saturated scripted action becomes a mean that tanh maps back to ±0.9. The clip
+/// exists because scripted actions saturate at ±1 and atanh(±1) is infinite.
 ///
 /// Why not closer to 1: the guidance score of eq. 6 subtracts α log π(a|s), and the tanh
 /// Jacobian makes log π of a sample around a saturated mean large. With σ = 0.5 the mean
@@ -112,92 +114,6 @@ pub struct UnknownPolicy {
 /// push-back-v3 (reach/push/pick-place sources, α ≈ 0.5 at 4.5k steps) push and pick-place
 /// won the guidance on 0.0% of states at c = 0.995 and on 3.7% and 1.7% at c = 0.9.
 pub const DEFAULT_ATANH_CLIP: f64 = 0.9;
-
-/// A pre-tanh diagonal Gaussian: `u ~ N(mean, exp(log_std)²)`, action `tanh(u)`.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct SourceDistribution {
-    /// Pre-tanh mean, `atanh(clip(a, -c, c))`.
-    pub mean: [f64; ACTION_DIM],
-    /// `ln σ`, the same in every dimension.
-    pub log_std: [f64; ACTION_DIM],
-}
-
-/// A scripted policy wrapped as a stochastic source policy for transfer.
-///
-/// For scripted action `a` the distribution is `N(atanh(clip(a, -c, c)), σ²)` before the
-/// tanh squashing that the agent's own actor also uses. The clip exists because scripted
-/// actions saturate at ±1 (their gains are large and the environment clips), and
-/// `atanh(±1)` is infinite: clipping to `c < 1` keeps the mean finite and log-probabilities
-/// of the agent's actions under the source well defined.
-pub struct GaussianSource {
-    policy: Box<dyn ScriptedPolicy>,
-    clip: f64,
-    sigma: f64,
-}
-
-/// [`GaussianSource`] parameters out of range.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-pub enum InvalidSourceParams {
-    #[error("clip must be in (0, 1) so that atanh stays finite, got {0}")]
-    Clip(f64),
-    #[error("sigma must be finite and positive, got {0}")]
-    Sigma(f64),
-}
-
-impl GaussianSource {
-    /// Wraps `policy` with clip `c` (see [`DEFAULT_ATANH_CLIP`]) and pre-tanh std `sigma`.
-    pub fn new(
-        policy: Box<dyn ScriptedPolicy>,
-        clip: f64,
-        sigma: f64,
-    ) -> Result<Self, InvalidSourceParams> {
-        // Written so that NaN fails too.
-        if !(clip > 0.0 && clip < 1.0) {
-            return Err(InvalidSourceParams::Clip(clip));
-        }
-        if !(sigma.is_finite() && sigma > 0.0) {
-            return Err(InvalidSourceParams::Sigma(sigma));
-        }
-        Ok(Self {
-            policy,
-            clip,
-            sigma,
-        })
-    }
-
-    /// The wrapped scripted policy.
-    pub fn policy(&self) -> &dyn ScriptedPolicy {
-        self.policy.as_ref()
-    }
-
-    /// The source distribution at `obs`.
-    ///
-    /// # Panics
-    /// If `obs.len() != OBS_DIM`.
-    pub fn distribution(&self, obs: &[f64]) -> SourceDistribution {
-        source_distribution(self.policy.act(obs), self.clip, self.sigma)
-    }
-}
-
-/// `N(atanh(clip(action, -clip, clip)), sigma²)` for one scripted action; see
-/// [`GaussianSource`] for why the clip exists. `clip` must be in (0, 1) and `sigma` > 0.
-pub fn source_distribution(action: [f64; ACTION_DIM], clip: f64, sigma: f64) -> SourceDistribution {
-    debug_assert!(
-        clip > 0.0 && clip < 1.0 && sigma > 0.0,
-        "clip {clip}, sigma {sigma}"
-    );
-    SourceDistribution {
-        mean: action.map(|a| odd_atanh(a.clamp(-clip, clip))),
-        log_std: [sigma.ln(); ACTION_DIM],
-    }
-}
-
-/// `atanh`, evaluated on |x| so that it is exactly odd: std's `f64::atanh` computes
-/// `ln_1p(2x / (1 - x)) / 2`, which for x near -1 cancels and is off in the last digits,
-/// so that a source's means for actions -a and a would differ.
-fn odd_atanh(x: f64) -> f64 {
-    x.abs().atanh().copysign(x)
-}
 
 // ---- Shared pieces of `metaworld/policies/policy.py` and `action.py`, and the numpy
 // ---- operations the policies use, in numpy's float64 operation order.
@@ -340,40 +256,5 @@ mod tests {
     #[should_panic(expected = "39 values")]
     fn short_observations_are_rejected() {
         policy_for("reach-v3").unwrap().act(&[0.0; 18]);
-    }
-
-    #[test]
-    fn saturated_actions_give_finite_means_at_the_clip() {
-        let d = source_distribution([1.0, -1.0, 0.0, 0.5], DEFAULT_ATANH_CLIP, 0.5);
-        assert_eq!(d.mean[0], DEFAULT_ATANH_CLIP.atanh());
-        assert_eq!(d.mean[1], -DEFAULT_ATANH_CLIP.atanh());
-        assert_eq!(d.mean[2], 0.0);
-        assert!((d.mean[3].tanh() - 0.5).abs() < 1e-15);
-        assert_eq!(d.log_std, [0.5f64.ln(); ACTION_DIM]);
-    }
-
-    #[test]
-    fn gaussian_source_wraps_the_clipped_action() {
-        let source = GaussianSource::new(policy_for("reach-v3").unwrap(), 0.9, 0.3).unwrap();
-        let far = observation([-0.3, 0.4, 0.1], 1.0, [0.0; 3], [0.3, 0.9, 0.3]);
-        let d = source.distribution(&far);
-        assert_eq!(
-            d.mean,
-            [0.9f64.atanh(), 0.9f64.atanh(), 0.9f64.atanh(), 0.0]
-        );
-        assert_eq!(source.policy().task(), "reach-v3");
-        let policy = || policy_for("reach-v3").unwrap();
-        assert_eq!(
-            GaussianSource::new(policy(), 1.0, 0.3).err(),
-            Some(InvalidSourceParams::Clip(1.0))
-        );
-        assert!(matches!(
-            GaussianSource::new(policy(), f64::NAN, 0.3),
-            Err(InvalidSourceParams::Clip(_))
-        ));
-        assert_eq!(
-            GaussianSource::new(policy(), 0.9, 0.0).err(),
-            Some(InvalidSourceParams::Sigma(0.0))
-        );
     }
 }
