@@ -225,3 +225,34 @@ fn report_of_a_missing_folder_is_a_clear_error() {
         "{err}"
     );
 }
+
+#[test]
+fn reference_runs_can_come_from_another_folder() {
+    // A variant grid holds only IOB runs; its SAC runs are those of the main grid.
+    let main = tempfile::tempdir().unwrap();
+    write_runs(main.path());
+    let variant = tempfile::tempdir().unwrap();
+    for seed in 1..=3 {
+        write_run(variant.path(), "push-v3", "iob", seed, &[0.9, 0.9, 0.9]);
+    }
+    // A SAC run in the variant folder is replaced by the reference folder's runs.
+    write_run(variant.path(), "push-v3", "sac", 1, &[1.0, 1.0, 1.0]);
+    let out = iob()
+        .arg("report")
+        .arg(variant.path())
+        .arg("--reference-dir")
+        .arg(main.path())
+        .arg("--json")
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    let json: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let push = &json["tasks"]["push-v3"];
+    assert!(close(&push["sac"]["auc"], 0.3), "{push}");
+    assert_eq!(push["sac"]["seeds"], 3);
+    assert!(close(&push["iob"]["auc"], 0.9), "{push}");
+    assert!(close(&push["iob"]["ft"], 0.6 / 0.7), "{push}");
+    // Only the variant's tasks: reach-v3 exists only in the main folder.
+    assert!(json["tasks"].get("reach-v3").is_none(), "{json}");
+}

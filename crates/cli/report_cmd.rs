@@ -18,11 +18,20 @@ pub struct ReportArgs {
     /// Method that forward transfer is measured against
     #[arg(long, default_value = "sac")]
     reference: String,
+    /// Read the reference method's runs from this folder instead of DIR (e.g. a variant's
+    /// grid compared with the SAC runs of results/cpu-mini)
+    #[arg(long, value_name = "DIR")]
+    reference_dir: Option<PathBuf>,
 }
 
 pub fn run(args: ReportArgs) -> Result<()> {
     let out = args.out.unwrap_or_else(|| args.dir.join("report"));
-    let report = iob_report::analyse(&args.dir, &args.reference, Some(&out))?;
+    let report = iob_report::analyse(
+        &args.dir,
+        &args.reference,
+        Some(&out),
+        args.reference_dir.as_deref(),
+    )?;
     for warning in report.warnings() {
         eprintln!("warning: {warning}");
     }

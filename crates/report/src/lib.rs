@@ -41,12 +41,34 @@ pub struct Report {
 }
 
 /// Reads every run under `root` (except under `skip`, the report's own output folder) and
-/// computes the report's numbers against the `reference` method.
-pub fn analyse(root: &Path, reference: &str, skip: Option<&Path>) -> Result<Report> {
+/// computes the report's numbers against the `reference` method. With `reference_root`,
+/// the reference method's runs are read from there instead (for the tasks that `root`
+/// has), so that a variant's folder is compared with the SAC runs of another grid.
+pub fn analyse(
+    root: &Path,
+    reference: &str,
+    skip: Option<&Path>,
+    reference_root: Option<&Path>,
+) -> Result<Report> {
     let found = runs::discover(root, skip)?;
     let mut left_out = found.unreadable;
+    let mut all = found.runs;
+    if let Some(other) = reference_root {
+        let tasks: std::collections::BTreeSet<String> =
+            all.iter().map(|r| r.task.clone()).collect();
+        all.retain(|r| r.method != reference);
+        let found = runs::discover(other, skip)
+            .with_context(|| format!("reading the reference runs in {}", other.display()))?;
+        left_out.extend(found.unreadable);
+        all.extend(
+            found
+                .runs
+                .into_iter()
+                .filter(|r| r.method == reference && tasks.contains(&r.task)),
+        );
+    }
     let mut groups = Groups::new();
-    for run in found.runs {
+    for run in all {
         match &run.unfinished {
             Some(reason) => left_out.push(LeftOut {
                 dir: run.dir.clone(),

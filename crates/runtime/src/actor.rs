@@ -36,8 +36,9 @@ use iob_transport::{
 use serde::{Deserialize, Serialize};
 
 use crate::envs::{make_env, make_sources};
-use crate::learner::{data_path, iceoryx_config};
 use crate::metrics::boundary_seed;
+use crate::run_dir::hostname;
+use crate::wiring::{data_path, iceoryx_config};
 
 /// How often the actor asks the learner for its status (run over? env step count?).
 const STATUS_EVERY: Duration = Duration::from_millis(500);
@@ -180,7 +181,7 @@ fn client_config(config: &RunConfig, options: &ActorOptions) -> Result<GrpcClien
     c.send_timeout = SEND_WAIT;
     // Unacknowledged batches in flight: enough to keep the stream busy, few enough that
     // the learner's backpressure reaches the actor quickly.
-    c.max_in_flight = crate::learner::QUEUED_BATCHES;
+    c.max_in_flight = crate::wiring::QUEUED_BATCHES;
     c.backoff.max = Duration::from_secs(2);
     Ok(c)
 }
@@ -348,18 +349,6 @@ fn instance_id() -> u64 {
         .duration_since(std::time::UNIX_EPOCH)
         .map_or(0, |t| t.as_nanos() as u64);
     boundary_seed(nanos, u64::from(std::process::id())).max(1)
-}
-
-pub(crate) fn hostname() -> String {
-    std::env::var("HOSTNAME")
-        .ok()
-        .or_else(|| {
-            std::fs::read_to_string("/etc/hostname")
-                .ok()
-                .map(|h| h.trim().to_owned())
-        })
-        .filter(|h| !h.is_empty())
-        .unwrap_or_else(|| "localhost".into())
 }
 
 /// What a send came to.

@@ -7,6 +7,7 @@
 //! * [`learner`]: replay, updates, the [`rate_limiter`], the weights broadcaster,
 //!   evaluation, checkpoints and the status service.
 //! * [`actor`]: environments, Behavior-π and the adder that ships batches.
+//! * [`wiring`]: what the learner and its actors agree on (data path, iceoryx2 services).
 //! * [`experiment`]: grids of methods × targets × seeds, each run a resumable `iob train`.
 //! * [`launch`]: one learner and N actors on this machine, supervised.
 //! * [`status`]: the learner's status as a table, JSON or a progress line.
@@ -28,6 +29,7 @@ pub mod sources_zoo;
 pub mod status;
 pub mod tensorboard;
 pub mod trainer;
+pub mod wiring;
 
 pub use actor::{ActorOptions, ActorReport, run_actor};
 pub use envs::{POINT_TASK, make_env, make_sources, scripted_policy};

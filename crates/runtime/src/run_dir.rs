@@ -127,7 +127,7 @@ impl RunDir {
         if let Some(events) = &*slot {
             return Ok(events.clone());
         }
-        let hostname = crate::actor::hostname();
+        let hostname = hostname();
         let writer = EventWriter::create(&self.tensorboard(), &hostname, session_start)?;
         tracing::debug!(path = %writer.path().display(), "TensorBoard event file");
         let events = Arc::new(Mutex::new(writer));
@@ -338,6 +338,18 @@ fn format_value(v: f64) -> String {
     } else {
         format!("{v}")
     }
+}
+
+pub(crate) fn hostname() -> String {
+    std::env::var("HOSTNAME")
+        .ok()
+        .or_else(|| {
+            std::fs::read_to_string("/etc/hostname")
+                .ok()
+                .map(|h| h.trim().to_owned())
+        })
+        .filter(|h| !h.is_empty())
+        .unwrap_or_else(|| "localhost".into())
 }
 
 #[cfg(test)]

@@ -19,44 +19,46 @@
 //! Weights version `v` is the learner's update count plus one, so that the initial weights
 //! (no updates yet) can be broadcast too: version 0 means "none" on the wire.
 
+mod broadcast;
+mod counters;
+mod exactly_once;
+mod rates;
+mod registry;
+
 use std::collections::BTreeMap;
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
-use iob_agent::{Agent, EvalResult, Transition, Weights};
-use iob_config::{RunConfig, Transport};
+use iob_agent::{Agent, EvalResult, Transition};
+use iob_config::RunConfig;
 use iob_env::Environment;
 use iob_proto::v1;
-use iob_transport::grpc::{
-    GrpcLearnerServer, GrpcServerConfig, LearnerControl, ServerTls, StreamKind,
-};
-use iob_transport::iceoryx::IceoryxConfig;
-use iob_transport::select::{DataPath, learner_channels};
-use iob_transport::{
-    ActorRegistry, RejectCounters, Shape, TransitionBatch, TransitionReceiver, WeightsBlob,
-    WeightsPublisher,
-};
+use iob_transport::grpc::{GrpcLearnerServer, GrpcServerConfig, ServerTls};
+use iob_transport::select::learner_channels;
+use iob_transport::{ActorRegistry, RejectCounters, Shape, TransitionBatch, TransitionReceiver};
 use serde::{Deserialize, Serialize};
 
+pub use self::broadcast::WeightsBroadcaster;
+pub use self::counters::LEARNER_STATE;
+use self::counters::{LearnerCounters, read_counters};
+use self::exactly_once::Delivered;
+use self::rates::Rates;
+use self::registry::LearnerShared;
 use crate::envs::{make_env, make_sources};
 use crate::metrics::{EvalRecord, MetricsWindow, candidate_columns, crossed, progress_bar};
 use crate::rate_limiter::RateLimiter;
-use crate::run_dir::{CsvLog, RunDir, read_checkpoint_state, write_atomic, write_checkpoint};
+use crate::run_dir::{CsvLog, RunDir, write_atomic, write_checkpoint};
 use crate::trainer::{LATEST, TrainSummary};
+pub use crate::wiring::{QUEUED_BATCHES, data_path, iceoryx_config};
 
-/// The learner's counters, saved beside each checkpoint.
-pub const LEARNER_STATE: &str = "learner.json";
 /// File in the run folder holding the address the learner's gRPC service is bound to
 /// (useful with port 0; `iob launch` reads it to start the actors).
 pub const ADDR_FILE: &str = "learner.addr";
 
-/// Batches the transport queues for the learner (per actor with iceoryx2, at least one
-/// per actor with gRPC) before actors wait.
-pub const QUEUED_BATCHES: usize = 2;
 /// Batches taken from the transport before the learner updates again (at least what the
 /// transport can have queued).
 const MAX_DRAIN: usize = 8;
@@ -64,9 +66,6 @@ const MAX_DRAIN: usize = 8;
 const UPDATE_CHUNK: usize = 32;
 /// How long the learner waits for a batch when it owes no update.
 const DATA_WAIT: Duration = Duration::from_millis(20);
-/// An actor is shown as connected if it was heard from within this long before the learner
-/// last looked for batches (iceoryx2 has no per-actor stream to watch).
-const SEEN_RECENTLY: Duration = Duration::from_secs(5);
 /// After the run, how long the learner keeps answering (run over) before it exits.
 const END_GRACE: Duration = Duration::from_secs(5);
 
@@ -82,85 +81,6 @@ pub struct LearnerOptions {
     /// pipeline costs the actors, without the learning). The rate limiter then never
     /// holds the actors back.
     pub ingest_only: bool,
-}
-
-/// The learner's counters, part of a checkpoint.
-#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
-struct LearnerCounters {
-    env_steps: u64,
-    updates: u64,
-    episodes: u64,
-    weights_version: u64,
-    limiter: RateLimiter,
-    #[serde(flatten)]
-    eval: EvalRecord,
-    /// What replay already holds of each actor, so that a batch sent again (its ack was
-    /// lost) is dropped, by this process or by one resumed from the checkpoint.
-    #[serde(default)]
-    delivered: Delivered,
-    #[serde(default)]
-    duplicates_dropped: u64,
-}
-
-/// Instances remembered per actor id: more than one, because batches of an actor's
-/// previous process may still be queued when its restart (same id) sends its first.
-const INSTANCES_PER_ACTOR: usize = 4;
-
-/// The newest stored [`TransitionBatch::seq`] of one actor instance.
-#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq)]
-struct SeqMark {
-    instance: u64,
-    seq: u64,
-}
-
-/// Newest stored sequence number per actor id and instance (most recent instance first).
-#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq, Eq)]
-#[serde(transparent)]
-struct Delivered(BTreeMap<String, Vec<SeqMark>>);
-
-impl Delivered {
-    /// Whether `batch` is new, remembering it if so. Senders number an instance's batches
-    /// upwards and deliver them in order, so a `seq` at or below the newest stored one is
-    /// a resend. Unsequenced batches (instance 0) are always new.
-    fn first_time(&mut self, batch: &TransitionBatch) -> bool {
-        if batch.instance == 0 {
-            return true;
-        }
-        let marks = self.0.entry(batch.actor_id.clone()).or_default();
-        let position = marks.iter().position(|m| m.instance == batch.instance);
-        if let Some(i) = position
-            && batch.seq <= marks[i].seq
-        {
-            return false;
-        }
-        if let Some(i) = position {
-            marks.remove(i);
-        }
-        marks.insert(
-            0,
-            SeqMark {
-                instance: batch.instance,
-                seq: batch.seq,
-            },
-        );
-        marks.truncate(INSTANCES_PER_ACTOR);
-        true
-    }
-}
-
-/// The counters that belong to the agent checkpoint just loaded from `dir`.
-fn read_counters(dir: &Path, agent: &Agent) -> Result<LearnerCounters> {
-    read_checkpoint_state(dir, LEARNER_STATE, |c: &LearnerCounters| {
-        anyhow::ensure!(
-            c.env_steps == agent.env_steps() && c.updates == agent.updates(),
-            "step {}, update {} there, but step {}, update {} in the checkpoint",
-            c.env_steps,
-            c.updates,
-            agent.env_steps(),
-            agent.updates()
-        );
-        Ok(())
-    })
 }
 
 /// `summary.json` of a distributed run: the trainer's summary plus the deployment.
@@ -199,252 +119,6 @@ pub fn resume_learner(run_dir: &Path, options: &LearnerOptions) -> Result<Learne
         );
     }
     Learner::new(config, run, true, options)?.run(options)
-}
-
-/// One registered actor, as the status service shows it.
-#[derive(Debug, Clone)]
-struct ActorEntry {
-    index: u32,
-    hostname: String,
-    weights_version: u64,
-    env_steps: u64,
-    episodes: u64,
-    last_seen: Instant,
-    open_streams: u32,
-}
-
-/// The learner's state as the gRPC service sees it: the actor registry and the latest
-/// status snapshot, shared between the learner loop and the service's workers.
-struct LearnerShared {
-    session_id: String,
-    actors: Mutex<BTreeMap<String, ActorEntry>>,
-    snapshot: Mutex<v1::StatusReply>,
-    /// When the learner last looked for batches: while it is behind and does not, the
-    /// actors' silence is its own doing, not a sign that they are gone.
-    looked_at: Mutex<Instant>,
-}
-
-impl LearnerShared {
-    fn new(session_id: String) -> Self {
-        Self {
-            session_id,
-            actors: Mutex::new(BTreeMap::new()),
-            snapshot: Mutex::new(v1::StatusReply::default()),
-            looked_at: Mutex::new(Instant::now()),
-        }
-    }
-
-    fn actors(&self) -> std::sync::MutexGuard<'_, BTreeMap<String, ActorEntry>> {
-        // A panic elsewhere must not take the status service down with it.
-        self.actors.lock().unwrap_or_else(|p| p.into_inner())
-    }
-
-    fn note_batch(&self, batch: &TransitionBatch) {
-        if let Some(a) = self.actors().get_mut(&batch.actor_id) {
-            a.weights_version = a.weights_version.max(batch.weights_version);
-            a.env_steps += batch.count as u64;
-            a.episodes += batch.episodes.len() as u64;
-            a.last_seen = Instant::now();
-        }
-    }
-
-    fn actor_table(&self, learner_version: u64) -> (Vec<v1::ActorStatus>, u32) {
-        let looked_at = *self.looked_at.lock().unwrap_or_else(|p| p.into_inner());
-        let actors = self.actors();
-        let now = Instant::now();
-        let mut connected = 0;
-        let table = actors
-            .iter()
-            .map(|(id, a)| {
-                let since = now.duration_since(a.last_seen);
-                // Heard from shortly before the learner last looked for batches.
-                let is_connected = a.open_streams > 0 || a.last_seen + SEEN_RECENTLY >= looked_at;
-                connected += u32::from(is_connected);
-                v1::ActorStatus {
-                    actor_id: id.clone(),
-                    connected: is_connected,
-                    weights_version: a.weights_version,
-                    lag: learner_version.saturating_sub(a.weights_version),
-                    env_steps: a.env_steps,
-                    episodes: a.episodes,
-                    last_seen_ms: since.as_millis() as u64,
-                }
-            })
-            .collect();
-        (table, connected)
-    }
-
-    fn any_stream_open(&self) -> bool {
-        self.actors().values().any(|a| a.open_streams > 0)
-    }
-}
-
-impl ActorRegistry for LearnerShared {
-    fn is_registered(&self, actor_id: &str) -> bool {
-        self.actors().contains_key(actor_id)
-    }
-}
-
-impl LearnerControl for LearnerShared {
-    fn register(&self, request: &v1::RegisterRequest) -> Result<v1::RegisterReply, tonic::Status> {
-        let mut actors = self.actors();
-        let next = actors.len() as u32;
-        let entry = actors.entry(request.actor_id.clone()).or_insert_with(|| {
-            tracing::info!(actor = %request.actor_id, host = %request.hostname, index = next, "actor registered");
-            ActorEntry {
-                index: next,
-                hostname: request.hostname.clone(),
-                weights_version: 0,
-                env_steps: 0,
-                episodes: 0,
-                last_seen: Instant::now(),
-                open_streams: 0,
-            }
-        });
-        entry.last_seen = Instant::now();
-        entry.hostname.clone_from(&request.hostname);
-        Ok(v1::RegisterReply {
-            accepted: true,
-            actor_index: entry.index,
-            session_id: self.session_id.clone(),
-            // The service fills in the newest published version.
-            weights_version: 0,
-            message: format!("welcome, {} (actor {})", request.actor_id, entry.index),
-        })
-    }
-
-    fn status(&self) -> v1::StatusReply {
-        let mut reply = self
-            .snapshot
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .clone();
-        let (actors, connected) = self.actor_table(reply.weights_version);
-        reply.actors = actors;
-        reply.actors_connected = connected;
-        reply.session_id.clone_from(&self.session_id);
-        reply
-    }
-
-    fn on_stream(&self, actor_id: &str, _kind: StreamKind, open: bool) {
-        if let Some(a) = self.actors().get_mut(actor_id) {
-            a.open_streams = if open {
-                a.open_streams + 1
-            } else {
-                a.open_streams.saturating_sub(1)
-            };
-            a.last_seen = Instant::now();
-        }
-    }
-
-    fn on_weights_sent(&self, actor_id: &str, version: u64) {
-        if let Some(a) = self.actors().get_mut(actor_id) {
-            a.weights_version = a.weights_version.max(version);
-        }
-    }
-}
-
-/// The weights broadcaster (Reverb's "variable source"): the newest weights to every
-/// actor, over the run's transport.
-pub struct WeightsBroadcaster {
-    publisher: Box<dyn WeightsPublisher>,
-}
-
-impl WeightsBroadcaster {
-    /// Publishes `weights` as version `version`.
-    fn publish(&mut self, weights: &Weights, version: u64) -> Result<()> {
-        let blob = WeightsBlob {
-            version,
-            data: weights.data.clone(),
-            layout: serde_json::to_string(&weights.layout)
-                .context("cannot serialise the weights layout")?,
-        };
-        self.publisher
-            .publish(&blob)
-            .with_context(|| format!("cannot broadcast weights version {version}"))
-    }
-
-    /// Hands the newest version to actors that subscribed since (iceoryx2 needs this).
-    fn tick(&mut self) {
-        if let Err(e) = self.publisher.serve_new_subscribers() {
-            tracing::warn!(error = %e, "weights broadcaster: cannot serve new subscribers");
-        }
-    }
-}
-
-/// The run's data path: iceoryx2 or gRPC (registration and status are gRPC either way).
-pub fn data_path(config: &RunConfig) -> DataPath {
-    match config.distributed.transport {
-        Transport::Grpc => DataPath::Grpc,
-        Transport::Iceoryx2 => DataPath::Iceoryx2,
-    }
-}
-
-/// The iceoryx2 settings both sides derive from the config and the learner's port, so a
-/// restarted learner (same port) opens the same services its actors still publish to.
-pub fn iceoryx_config(config: &RunConfig, shape: Shape, learner_port: u16) -> IceoryxConfig {
-    let name: String = config
-        .run
-        .name
-        .chars()
-        .map(|c| {
-            if c.is_ascii_alphanumeric() || c == '-' {
-                c
-            } else {
-                '_'
-            }
-        })
-        .collect();
-    let mut c = IceoryxConfig::new(
-        format!("{name}-{learner_port}"),
-        shape,
-        config.distributed.batch_transitions,
-    );
-    c.buffer_batches = QUEUED_BATCHES;
-    c
-}
-
-/// Env steps and updates per second over the last [`RATE_WINDOW`], for the status line.
-/// A sliding window rather than the last interval: batches arrive in bursts (and the loop
-/// pauses to evaluate), so a short interval often reads 0 steps/s between them.
-struct Rates {
-    /// `(when, env steps, updates)`, oldest first, one sample per [`RATE_SAMPLE`].
-    samples: std::collections::VecDeque<(Instant, u64, u64)>,
-}
-
-const RATE_WINDOW: Duration = Duration::from_secs(10);
-const RATE_SAMPLE: Duration = Duration::from_millis(250);
-
-impl Rates {
-    fn new(at: Instant, env_steps: u64, updates: u64) -> Self {
-        Self {
-            samples: [(at, env_steps, updates)].into(),
-        }
-    }
-
-    fn tick(&mut self, env_steps: u64, updates: u64) -> (f64, f64) {
-        self.tick_at(Instant::now(), env_steps, updates)
-    }
-
-    fn tick_at(&mut self, now: Instant, env_steps: u64, updates: u64) -> (f64, f64) {
-        let newest = self.samples.back().map(|s| s.0);
-        if newest.is_none_or(|t| now.duration_since(t) >= RATE_SAMPLE) {
-            self.samples.push_back((now, env_steps, updates));
-        }
-        // Keep one sample at or beyond the window's start, so the span covers it.
-        while self.samples.len() > 2 && now.duration_since(self.samples[1].0) >= RATE_WINDOW {
-            self.samples.pop_front();
-        }
-        let (t0, e0, u0) = self.samples[0];
-        let dt = now.duration_since(t0).as_secs_f64();
-        if dt < 0.2 {
-            return (0.0, 0.0);
-        }
-        (
-            env_steps.saturating_sub(e0) as f64 / dt,
-            updates.saturating_sub(u0) as f64 / dt,
-        )
-    }
 }
 
 /// The learner's metrics files and the update metrics since the last row.
@@ -970,133 +644,5 @@ impl Learner {
         self.checkpointed_at = Some((self.counters.env_steps, self.counters.updates));
         tracing::info!(env_step = self.counters.env_steps, updates = self.counters.updates, path = %path.display(), "checkpoint");
         Ok(())
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn batch(actor: &str, instance: u64, seq: u64) -> TransitionBatch {
-        let shape = Shape {
-            obs_dim: 1,
-            action_dim: 1,
-            num_sources: 0,
-        };
-        let mut b = TransitionBatch::with_capacity(actor, shape, 0, 0);
-        (b.instance, b.seq) = (instance, seq);
-        b
-    }
-
-    #[test]
-    fn the_status_rate_is_smooth_over_bursts_and_pauses() {
-        let t0 = Instant::now();
-        let at = |ms: u64| t0 + Duration::from_millis(ms);
-        let mut r = Rates::new(t0, 0, 0);
-        // A batch of 100 steps every 2 s: between batches the rate stays near 50/s.
-        let mut steps = 0;
-        let mut seen = Vec::new();
-        for ms in (250..=20_000).step_by(250) {
-            if ms % 2000 == 0 {
-                steps += 100;
-            }
-            seen.push(r.tick_at(at(ms), steps, steps / 2).0);
-        }
-        let late = &seen[seen.len() - 40..];
-        assert!(
-            late.iter().all(|&v| (40.0..=60.0).contains(&v)),
-            "between batches the rate must not drop to 0: {late:?}"
-        );
-        // After the window passes with no steps at all, it reads 0.
-        let idle = (20_250..=32_000)
-            .step_by(250)
-            .map(|ms| r.tick_at(at(ms), steps, steps / 2).0)
-            .last()
-            .unwrap();
-        assert_eq!(idle, 0.0);
-    }
-
-    #[test]
-    fn resent_batches_are_seen_once_per_actor_instance() {
-        let mut d = Delivered::default();
-        assert!(d.first_time(&batch("a", 7, 1)));
-        assert!(!d.first_time(&batch("a", 7, 1)), "a resend");
-        assert!(d.first_time(&batch("a", 7, 2)));
-        assert!(!d.first_time(&batch("a", 7, 1)), "older than the newest");
-        assert!(d.first_time(&batch("b", 7, 1)), "another actor");
-        // A restarted actor (same id, new instance) counts from 1 again; batches of its
-        // previous process that were still queued are told apart by their instance.
-        assert!(d.first_time(&batch("a", 8, 1)));
-        assert!(d.first_time(&batch("a", 7, 3)));
-        assert!(!d.first_time(&batch("a", 8, 1)));
-        // Unsequenced batches are never duplicates.
-        assert!(d.first_time(&batch("a", 0, 0)));
-        assert!(d.first_time(&batch("a", 0, 0)));
-        // Only the newest few instances per actor are remembered.
-        for instance in 100..110 {
-            assert!(d.first_time(&batch("a", instance, 1)));
-        }
-        assert_eq!(d.0["a"].len(), INSTANCES_PER_ACTOR);
-    }
-
-    #[test]
-    fn a_checkpoint_cut_short_resumes_with_the_counters_it_had_yet_to_move() {
-        let config = RunConfig::parse(
-            "[env]\ntask = \"point-reach\"\n[agent]\nalgorithm = \"sac\"\nactor_hidden = [4]\ncritic_hidden = [4]\n",
-            Path::new("t.toml"),
-        )
-        .unwrap();
-        let env = make_env("point-reach").unwrap();
-        let device = iob_agent::parse_device("cpu").unwrap();
-        let (obs, act) = (env.obs_dim(), env.action_dim());
-        let agent = Agent::new(&config.agent, obs, act, Vec::new(), device, 0).unwrap();
-        let counters = |env_steps| LearnerCounters {
-            env_steps,
-            updates: 0,
-            episodes: 0,
-            weights_version: 1,
-            limiter: RateLimiter::new(1.0, 0.1),
-            eval: EvalRecord::default(),
-            delivered: Delivered::default(),
-            duplicates_dropped: 0,
-        };
-        let dir = tempfile::tempdir().unwrap();
-        let write = |name: &str, c: &LearnerCounters| {
-            std::fs::write(dir.path().join(name), serde_json::to_vec(c).unwrap()).unwrap()
-        };
-        // The old pair's counters beside the new agent checkpoint: refused.
-        write(LEARNER_STATE, &counters(500));
-        let err = read_counters(dir.path(), &agent).unwrap_err();
-        assert!(format!("{err:#}").contains("does not belong"), "{err:#}");
-        // With the new counters not yet moved into place: those.
-        write("learner.next.json", &counters(0));
-        assert_eq!(read_counters(dir.path(), &agent).unwrap(), counters(0));
-    }
-
-    #[test]
-    fn counters_keep_what_was_delivered_across_a_checkpoint() {
-        let mut counters = LearnerCounters {
-            env_steps: 5,
-            updates: 1,
-            episodes: 0,
-            weights_version: 2,
-            limiter: RateLimiter::new(1.0, 0.1),
-            eval: EvalRecord::default(),
-            delivered: Delivered::default(),
-            duplicates_dropped: 3,
-        };
-        assert!(counters.delivered.first_time(&batch("actor-0", 9, 4)));
-        let json = serde_json::to_string(&counters).unwrap();
-        let mut back: LearnerCounters = serde_json::from_str(&json).unwrap();
-        assert_eq!(back, counters);
-        assert!(!back.delivered.first_time(&batch("actor-0", 9, 4)));
-        // Counters written before deduplication existed still load.
-        let mut old: serde_json::Value = serde_json::from_str(&json).unwrap();
-        let map = old.as_object_mut().unwrap();
-        map.remove("delivered");
-        map.remove("duplicates_dropped");
-        let old: LearnerCounters = serde_json::from_value(old).unwrap();
-        assert_eq!(old.delivered, Delivered::default());
-        assert_eq!(old.duplicates_dropped, 0);
     }
 }

@@ -1,0 +1,17 @@
+//! Experiment grids (`iob experiment`): a suite file names a base run config, methods
+//! (config overrides), targets and seeds. Each (seed, target, method) is one `iob train`
+//! child process in its own folder, `<out_dir>/<target>/<method>/seed-<seed>`, which is
+//! started, resumed or skipped according to what that folder already holds, so a grid can
+//! be stopped and run again until it is complete.
+
+mod plan;
+mod record;
+mod runner;
+mod status;
+mod suite;
+
+pub use plan::{GridFilter, PlannedRun, RunState, run_state};
+pub use record::{EXPERIMENT_FILE, ExperimentRecord, rfc3339_utc};
+pub use runner::{ExperimentOptions, ExperimentReport, run_experiment};
+pub use status::status_table;
+pub use suite::{Method, Suite, deep_merge, run_name};

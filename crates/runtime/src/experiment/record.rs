@@ -1,0 +1,107 @@
+//! A run's provenance, `experiment.json`: which grid cell it is, what code ran it, and when.
+
+use std::process::{Command, Stdio};
+use std::time::{SystemTime, UNIX_EPOCH};
+
+use serde::{Deserialize, Serialize};
+
+use super::plan::PlannedRun;
+use super::suite::Suite;
+
+/// Provenance of one run of a grid, `<run_dir>/experiment.json` (read by `iob report`).
+pub const EXPERIMENT_FILE: &str = "experiment.json";
+
+/// `<run_dir>/experiment.json`: which grid cell a run folder is, and what code ran it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ExperimentRecord {
+    pub suite: String,
+    pub method: String,
+    pub target: String,
+    pub seed: u64,
+    /// `git rev-parse HEAD` in the directory the grid ran from (null outside a checkout).
+    pub commit: Option<String>,
+    /// Whether that checkout had uncommitted changes (null outside a checkout).
+    pub dirty: Option<bool>,
+    pub iob_version: String,
+    /// First start, RFC 3339 UTC.
+    pub started_at: String,
+    /// Every later resume, RFC 3339 UTC.
+    #[serde(default)]
+    pub resumed_at: Vec<String>,
+}
+
+pub(super) fn new_record(
+    suite: &Suite,
+    run: &PlannedRun,
+    commit: &Option<String>,
+    dirty: Option<bool>,
+    now: String,
+) -> ExperimentRecord {
+    ExperimentRecord {
+        suite: suite.name.clone(),
+        method: run.method.clone(),
+        target: run.target.clone(),
+        seed: run.seed,
+        commit: commit.clone(),
+        dirty,
+        iob_version: env!("CARGO_PKG_VERSION").to_owned(),
+        started_at: now,
+        resumed_at: Vec::new(),
+    }
+}
+
+/// The commit and dirtiness of the git checkout in the current directory, if it is one.
+pub(super) fn git_provenance() -> (Option<String>, Option<bool>) {
+    let git = |args: &[&str]| {
+        Command::new("git")
+            .args(args)
+            .stderr(Stdio::null())
+            .output()
+            .ok()
+            .filter(|o| o.status.success())
+            .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_owned())
+    };
+    let commit = git(&["rev-parse", "HEAD"]);
+    let dirty = commit
+        .as_ref()
+        .and_then(|_| git(&["status", "--porcelain"]))
+        .map(|s| !s.is_empty());
+    (commit, dirty)
+}
+
+/// `time` as RFC 3339 in UTC, to the second (e.g. `2026-12-15T20:23:00Z`).
+pub fn rfc3339_utc(time: SystemTime) -> String {
+    let secs = time.duration_since(UNIX_EPOCH).map_or(0, |d| d.as_secs());
+    let (days, rem) = (secs / 86_400, secs % 86_400);
+    // Days since 1970-01-01 to a civil date (H. Hinnant's `civil_from_days`).
+    let z = days as i64 + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z.rem_euclid(146_097);
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let day = doy - (153 * mp + 2) / 5 + 1;
+    let month = if mp < 10 { mp + 3 } else { mp - 9 };
+    let year = yoe + era * 400 + i64::from(month <= 2);
+    format!(
+        "{year:04}-{month:02}-{day:02}T{:02}:{:02}:{:02}Z",
+        rem / 3600,
+        rem % 3600 / 60,
+        rem % 60
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use std::time::Duration;
+
+    use super::*;
+
+    #[test]
+    fn rfc3339_of_known_instants() {
+        let at = |s: u64| rfc3339_utc(UNIX_EPOCH + Duration::from_secs(s));
+        assert_eq!(at(0), "1970-01-01T00:00:00Z");
+        assert_eq!(at(951_782_400), "2000-02-29T00:00:00Z");
+        assert_eq!(at(1_798_761_599), "2026-12-31T23:59:59Z");
+    }
+}

@@ -1,0 +1,314 @@
+//! `iob experiment run`: every run a supervised `train` child, at most `--jobs` at once.
+
+use std::collections::VecDeque;
+use std::fs;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use anyhow::{Context, Result, ensure};
+
+use super::plan::{Action, GridFilter, PlannedRun, RUNNING_FILE, missing_sources, plan};
+use super::record::{EXPERIMENT_FILE, ExperimentRecord, git_provenance, new_record, rfc3339_utc};
+use super::status::{count_states, plan_table};
+use super::suite::Suite;
+use crate::run_dir::write_atomic;
+
+/// How `iob experiment run` runs its grid.
+#[derive(Debug, Clone)]
+pub struct ExperimentOptions {
+    /// The program whose `train` subcommand runs each cell (the running `iob-core`).
+    pub exe: PathBuf,
+    /// At most this many runs at once.
+    pub jobs: usize,
+    pub filter: GridFilter,
+    /// Resolve, validate and print the plan; start nothing.
+    pub dry_run: bool,
+}
+
+/// How a grid went.
+#[derive(Debug, Clone, Default)]
+pub struct ExperimentReport {
+    pub planned: usize,
+    pub skipped: usize,
+    pub started: usize,
+    pub resumed: usize,
+    pub finished: usize,
+    /// Runs stopped by Ctrl-C / SIGTERM after a final checkpoint.
+    pub stopped: usize,
+    /// Runs that failed, with their logs.
+    pub failed: Vec<(PathBuf, PathBuf)>,
+    /// Whether the grid was stopped by a signal.
+    pub interrupted: bool,
+}
+
+/// `iob experiment run`: starts, resumes or skips every selected run, at most
+/// `options.jobs` at once, until all are done, one fails (the others go on), or Ctrl-C /
+/// SIGTERM stops them (forwarded to the children, which checkpoint and exit).
+pub fn run_experiment(suite: &Suite, options: &ExperimentOptions) -> Result<ExperimentReport> {
+    ensure!(options.jobs >= 1, "--jobs must be at least 1");
+    let plans = plan(suite, &options.filter)?;
+    let missing = missing_sources(&plans);
+    let mut report = ExperimentReport {
+        planned: plans.len(),
+        skipped: plans.iter().filter(|p| p.2 == Action::Skip).count(),
+        ..Default::default()
+    };
+    if options.dry_run {
+        print!("{}", plan_table(&plans, true));
+        for m in &missing {
+            eprintln!("warning: source checkpoint {m} does not exist yet");
+        }
+        println!(
+            "dry run of suite {}: all {} resolve and validate; nothing started",
+            suite.name,
+            count_states(&plans)
+        );
+        return Ok(report);
+    }
+    ensure!(
+        missing.is_empty(),
+        "source checkpoints needed by suite {} are missing: {}; produce them first",
+        suite.path.display(),
+        missing.join(", ")
+    );
+
+    let signals = Arc::new(AtomicUsize::new(0));
+    {
+        let signals = signals.clone();
+        // Refused only if this process already has a handler; the grid then cannot forward.
+        let _ = ctrlc::set_handler(move || {
+            signals.fetch_add(1, Ordering::SeqCst);
+        });
+    }
+    let (commit, dirty) = git_provenance();
+    let mut queue: VecDeque<(PlannedRun, Action)> = plans
+        .into_iter()
+        .filter(|(_, _, a)| *a != Action::Skip)
+        .map(|(run, _, action)| (run, action))
+        .collect();
+    if report.skipped > 0 {
+        println!(
+            "{} of {} runs already done, skipped",
+            report.skipped, report.planned
+        );
+    }
+    let mut running: Vec<(PlannedRun, Child, Instant)> = Vec::new();
+    let mut terminated = false;
+    let mut killed = false;
+    loop {
+        let signalled = signals.load(Ordering::SeqCst);
+        if signalled > 0 && !terminated {
+            terminated = true;
+            report.interrupted = true;
+            eprintln!(
+                "stopping: asking {} running run(s) to checkpoint and exit (again to kill them)",
+                running.len()
+            );
+            for (_, child, _) in &running {
+                crate::launch::terminate(child);
+            }
+        }
+        if signalled > 1 && !killed {
+            killed = true;
+            for (_, child, _) in &mut running {
+                let _ = child.kill();
+            }
+        }
+        while !terminated && running.len() < options.jobs {
+            let Some((run, action)) = queue.pop_front() else {
+                break;
+            };
+            match start_run(suite, &run, action, &options.exe, &commit, dirty) {
+                Ok(child) => {
+                    if action == Action::Resume {
+                        report.resumed += 1;
+                    } else {
+                        report.started += 1;
+                    }
+                    running.push((run, child, Instant::now()));
+                }
+                Err(err) => {
+                    println!("failed  {}: {err:#}", run.dir.display());
+                    let log = train_log(&run.dir);
+                    report.failed.push((run.dir, log));
+                }
+            }
+        }
+        let mut i = 0;
+        while i < running.len() {
+            match running[i].1.try_wait() {
+                Ok(None) => i += 1,
+                result => {
+                    let (run, _, began) = running.swap_remove(i);
+                    finish_run(&run, result.ok().flatten(), began, &mut report);
+                }
+            }
+        }
+        if running.is_empty() && (terminated || queue.is_empty()) {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    println!(
+        "suite {}: {} runs; {} skipped (done before), {} started, {} resumed; {} finished, \
+         {} stopped, {} failed{}",
+        suite.name,
+        report.planned,
+        report.skipped,
+        report.started,
+        report.resumed,
+        report.finished,
+        report.stopped,
+        report.failed.len(),
+        if report.interrupted {
+            format!("; interrupted, {} not started", queue.len())
+        } else {
+            String::new()
+        }
+    );
+    Ok(report)
+}
+
+fn train_log(dir: &Path) -> PathBuf {
+    dir.join("logs").join("train.log")
+}
+
+/// Prepares a run's folder and starts its `train` child.
+fn start_run(
+    suite: &Suite,
+    run: &PlannedRun,
+    action: Action,
+    exe: &Path,
+    commit: &Option<String>,
+    dirty: Option<bool>,
+) -> Result<Child> {
+    let now = rfc3339_utc(SystemTime::now());
+    let record_path = run.dir.join(EXPERIMENT_FILE);
+    let mut command = Command::new(exe);
+    command.arg("train");
+    if action == Action::Resume {
+        let mut record = fs::read_to_string(&record_path)
+            .ok()
+            .and_then(|t| serde_json::from_str::<ExperimentRecord>(&t).ok())
+            .unwrap_or_else(|| new_record(suite, run, commit, dirty, now.clone()));
+        record.resumed_at.push(now);
+        write_atomic(&record_path, &serde_json::to_vec_pretty(&record)?)?;
+        command.arg("--resume").arg(&run.dir);
+    } else {
+        if action == Action::Restart {
+            let stamp = SystemTime::now()
+                .duration_since(UNIX_EPOCH)
+                .map_or(0, |d| d.as_secs());
+            let mut aside = run.dir.clone().into_os_string();
+            aside.push(format!(".failed-{stamp}"));
+            fs::rename(&run.dir, &aside).with_context(|| {
+                format!("cannot move the crashed run {} aside", run.dir.display())
+            })?;
+            eprintln!(
+                "{} died before its first checkpoint; moved it to {} and starting afresh",
+                run.dir.display(),
+                PathBuf::from(&aside).display()
+            );
+        }
+        fs::create_dir_all(run.dir.join("logs"))
+            .with_context(|| format!("cannot create run folder {}", run.dir.display()))?;
+        // The child reads this and RunDir::create writes the same text back.
+        let config_path = run.dir.join("config.toml");
+        write_atomic(&config_path, run.config.to_toml().as_bytes())?;
+        let record = new_record(suite, run, commit, dirty, now);
+        write_atomic(&record_path, &serde_json::to_vec_pretty(&record)?)?;
+        command
+            .arg("--config")
+            .arg(&config_path)
+            .arg("--out")
+            .arg(&run.dir);
+    }
+    command.arg("--no-progress");
+    fs::create_dir_all(run.dir.join("logs"))
+        .with_context(|| format!("cannot create {}", run.dir.join("logs").display()))?;
+    let (out, err) = crate::launch::log_file(&train_log(&run.dir))?;
+    let child = command
+        .stdin(Stdio::null())
+        .stdout(out)
+        .stderr(err)
+        .spawn()
+        .with_context(|| format!("cannot start {}", exe.display()))?;
+    write_atomic(
+        &run.dir.join(RUNNING_FILE),
+        child.id().to_string().as_bytes(),
+    )?;
+    let verb = if action == Action::Resume {
+        "resumed"
+    } else {
+        "started"
+    };
+    println!(
+        "{verb} {} ({} on {}, seed {})",
+        run.dir.display(),
+        run.method,
+        run.target,
+        run.seed
+    );
+    Ok(child)
+}
+
+/// Reports a child that exited (`status` None: it could not be waited for).
+fn finish_run(
+    run: &PlannedRun,
+    status: Option<std::process::ExitStatus>,
+    began: Instant,
+    report: &mut ExperimentReport,
+) {
+    let _ = fs::remove_file(run.dir.join(RUNNING_FILE));
+    let log = train_log(&run.dir);
+    let took = human_duration(began.elapsed());
+    let summary = fs::read_to_string(run.dir.join("summary.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok());
+    match (status, summary) {
+        (Some(s), Some(summary)) if s.success() => {
+            let steps = summary["env_steps"].as_u64().unwrap_or(0);
+            if summary["interrupted"].as_bool().unwrap_or(false) {
+                report.stopped += 1;
+                println!(
+                    "stopped {} at step {steps} of {} after {took} (run again to resume)",
+                    run.dir.display(),
+                    run.config.run.total_env_steps
+                );
+            } else {
+                report.finished += 1;
+                let success = summary["final_success_rate"]
+                    .as_f64()
+                    .map_or("-".into(), |v| format!("{v:.2}"));
+                println!(
+                    "finished {} in {took}: {steps} env steps, final success {success}",
+                    run.dir.display()
+                );
+            }
+        }
+        (status, _) => {
+            let why = status.map_or("could not be waited for".into(), |s| s.to_string());
+            println!(
+                "failed  {} ({why}); log: {}",
+                run.dir.display(),
+                log.display()
+            );
+            report.failed.push((run.dir.clone(), log));
+        }
+    }
+}
+
+/// `42 s`, `3.5 min` or `2.1 h`.
+fn human_duration(d: Duration) -> String {
+    let s = d.as_secs_f64();
+    if s < 60.0 {
+        format!("{s:.0} s")
+    } else if s < 3600.0 {
+        format!("{:.1} min", s / 60.0)
+    } else {
+        format!("{:.1} h", s / 3600.0)
+    }
+}
