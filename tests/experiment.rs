@@ -417,3 +417,55 @@ fn a_failed_run_is_reported_with_its_log_and_provenance_names_the_commit() {
     // base.toml and suite.toml are untracked.
     assert_eq!(record["dirty"], true);
 }
+
+/// Two grids on one suite at once (e.g. one per core, started a minute apart) share the
+/// runs out: each run is trained by exactly one of them, even though both planned it as
+/// pending, and both end with every run done.
+#[test]
+fn two_grids_on_one_suite_train_each_run_once() {
+    let dir = tempfile::tempdir().unwrap();
+    write_base(dir.path(), 300, 30.0);
+    fs::write(dir.path().join("suite.toml"), SUITE).unwrap();
+    let grid = || {
+        iob(dir.path())
+            .args(["experiment", "run", "--suite", "suite.toml", "--jobs", "1"])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap()
+    };
+    let first = grid();
+    // The second grid plans while the first trains its first run.
+    let lock = dir.path().join("results/point-reach/sac/seed-1.lock");
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while !lock.exists() {
+        assert!(
+            Instant::now() < deadline,
+            "the first grid never claimed a run"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let second = grid();
+    let (first, second) = (
+        first.wait_with_output().unwrap(),
+        second.wait_with_output().unwrap(),
+    );
+    assert!(first.status.success(), "{}", show(&first));
+    assert!(second.status.success(), "{}", show(&second));
+    let both = format!("{}{}", text(&first.stdout), text(&second.stdout));
+    for seed in [1, 2] {
+        for method in ["sac", "iob"] {
+            let run = format!("results/point-reach/{method}/seed-{seed}");
+            assert_eq!(
+                both.matches(&format!("started {run} ")).count(),
+                1,
+                "{run} started once in all: {both}"
+            );
+            let log = fs::read_to_string(dir.path().join(&run).join("logs/train.log")).unwrap();
+            assert_eq!(log.matches("training").count(), 1, "{run}: {log}");
+            let summary = json(&dir.path().join(&run).join("summary.json"));
+            assert_eq!(summary["env_steps"], 300, "{run}");
+            assert_eq!(summary["interrupted"], false, "{run}");
+        }
+    }
+}

@@ -197,52 +197,59 @@ pub(super) fn plan(
 ) -> Result<Vec<(PlannedRun, RunState, Action)>> {
     let mut plans = Vec::new();
     for run in suite.runs(filter)? {
-        let state = run_state(&run.dir, run.config.run.total_env_steps);
-        let action = match state {
-            RunState::Done { .. } => {
-                if let Ok(Some(difference)) = stored_config_difference(&run) {
-                    eprintln!(
-                        "warning: {} is done, with a config that differs from what {} resolves \
-                         now ({difference}); kept as it is (move it away to run it again)",
-                        run.dir.display(),
-                        suite.path.display()
-                    );
-                }
-                Action::Skip
-            }
-            RunState::Running { pid } => {
-                eprintln!(
-                    "warning: {} is being trained by pid {pid} (another grid?); left alone",
-                    run.dir.display()
-                );
-                Action::Skip
-            }
-            RunState::Pending => Action::Start,
-            RunState::Crashed => Action::Restart,
-            RunState::Partial { .. } => {
-                let difference = stored_config_difference(&run).with_context(|| {
-                    format!("partial run {} cannot be resumed", run.dir.display())
-                })?;
-                if let Some(difference) = difference {
-                    bail!(
-                        "the partial run {} was started with a config ({}) that differs from \
-                         what {} resolves for method {} on {} seed {} ({difference}); the suite \
-                         changed under a running grid: restore the suite, or move that run \
-                         folder away to start it afresh",
-                        run.dir.display(),
-                        run.dir.join("config.toml").display(),
-                        suite.path.display(),
-                        run.method,
-                        run.target,
-                        run.seed
-                    );
-                }
-                Action::Resume
-            }
-        };
+        let (state, action) = decide(suite, &run)?;
         plans.push((run, state, action));
     }
     Ok(plans)
+}
+
+/// The state of `run`'s folder now, and what a grid does with it. A grid asks again right
+/// before it starts each queued run, since another grid may have taken or finished it
+/// since the plan was made.
+pub(super) fn decide(suite: &Suite, run: &PlannedRun) -> Result<(RunState, Action)> {
+    let state = run_state(&run.dir, run.config.run.total_env_steps);
+    let action = match state {
+        RunState::Done { .. } => {
+            if let Ok(Some(difference)) = stored_config_difference(run) {
+                eprintln!(
+                    "warning: {} is done, with a config that differs from what {} resolves \
+                     now ({difference}); kept as it is (move it away to run it again)",
+                    run.dir.display(),
+                    suite.path.display()
+                );
+            }
+            Action::Skip
+        }
+        RunState::Running { pid } => {
+            eprintln!(
+                "warning: {} is being trained by pid {pid} (another grid?); left alone",
+                run.dir.display()
+            );
+            Action::Skip
+        }
+        RunState::Pending => Action::Start,
+        RunState::Crashed => Action::Restart,
+        RunState::Partial { .. } => {
+            let difference = stored_config_difference(run)
+                .with_context(|| format!("partial run {} cannot be resumed", run.dir.display()))?;
+            if let Some(difference) = difference {
+                bail!(
+                    "the partial run {} was started with a config ({}) that differs from \
+                     what {} resolves for method {} on {} seed {} ({difference}); the suite \
+                     changed under a running grid: restore the suite, or move that run \
+                     folder away to start it afresh",
+                    run.dir.display(),
+                    run.dir.join("config.toml").display(),
+                    suite.path.display(),
+                    run.method,
+                    run.target,
+                    run.seed
+                );
+            }
+            Action::Resume
+        }
+    };
+    Ok((state, action))
 }
 
 /// How the config stored in a run folder differs from the suite's resolution of that run

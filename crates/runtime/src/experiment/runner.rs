@@ -10,7 +10,7 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use anyhow::{Context, Result, ensure};
 
-use super::plan::{Action, GridFilter, PlannedRun, RUNNING_FILE, missing_sources, plan};
+use super::plan::{Action, GridFilter, PlannedRun, RUNNING_FILE, decide, missing_sources, plan};
 use super::record::{EXPERIMENT_FILE, ExperimentRecord, git_provenance, new_record, rfc3339_utc};
 use super::status::{count_states, plan_table};
 use super::suite::Suite;
@@ -95,7 +95,8 @@ pub fn run_experiment(suite: &Suite, options: &ExperimentOptions) -> Result<Expe
             report.skipped, report.planned
         );
     }
-    let mut running: Vec<(PlannedRun, Child, Instant)> = Vec::new();
+    // Each running child with the lock that claims its run folder (released when dropped).
+    let mut running: Vec<(PlannedRun, Child, Instant, fs::File)> = Vec::new();
     let mut terminated = false;
     let mut killed = false;
     loop {
@@ -107,20 +108,57 @@ pub fn run_experiment(suite: &Suite, options: &ExperimentOptions) -> Result<Expe
                 "stopping: asking {} running run(s) to checkpoint and exit (again to kill them)",
                 running.len()
             );
-            for (_, child, _) in &running {
+            for (_, child, _, _) in &running {
                 crate::launch::terminate(child);
             }
         }
         if signalled > 1 && !killed {
             killed = true;
-            for (_, child, _) in &mut running {
+            for (_, child, _, _) in &mut running {
                 let _ = child.kill();
             }
         }
         while !terminated && running.len() < options.jobs {
-            let Some((run, action)) = queue.pop_front() else {
+            let Some((run, planned)) = queue.pop_front() else {
                 break;
             };
+            // Claim the run, then look again: the plan may be stale, since another grid
+            // may have started or finished this run since it was made.
+            let lock = match claim(&run.dir) {
+                Ok(Some(lock)) => lock,
+                Ok(None) => {
+                    println!("skipped {}: another grid is running it", run.dir.display());
+                    report.skipped += 1;
+                    continue;
+                }
+                Err(err) => {
+                    println!("failed  {}: {err:#}", run.dir.display());
+                    let log = train_log(&run.dir);
+                    report.failed.push((run.dir, log));
+                    continue;
+                }
+            };
+            let action = match decide(suite, &run) {
+                Ok((_, Action::Skip)) => {
+                    report.skipped += 1;
+                    continue;
+                }
+                Ok((_, action)) => action,
+                Err(err) => {
+                    println!("failed  {}: {err:#}", run.dir.display());
+                    let log = train_log(&run.dir);
+                    report.failed.push((run.dir, log));
+                    continue;
+                }
+            };
+            if action != planned {
+                println!(
+                    "{}: {} now, not {} as planned",
+                    run.dir.display(),
+                    action.describe(),
+                    planned.describe()
+                );
+            }
             match start_run(suite, &run, action, &options.exe, &commit, dirty) {
                 Ok(child) => {
                     if action == Action::Resume {
@@ -128,7 +166,7 @@ pub fn run_experiment(suite: &Suite, options: &ExperimentOptions) -> Result<Expe
                     } else {
                         report.started += 1;
                     }
-                    running.push((run, child, Instant::now()));
+                    running.push((run, child, Instant::now(), lock));
                 }
                 Err(err) => {
                     println!("failed  {}: {err:#}", run.dir.display());
@@ -142,7 +180,7 @@ pub fn run_experiment(suite: &Suite, options: &ExperimentOptions) -> Result<Expe
             match running[i].1.try_wait() {
                 Ok(None) => i += 1,
                 result => {
-                    let (run, _, began) = running.swap_remove(i);
+                    let (run, _, began, _lock) = running.swap_remove(i);
                     finish_run(&run, result.ok().flatten(), began, &mut report);
                 }
             }
@@ -170,6 +208,32 @@ pub fn run_experiment(suite: &Suite, options: &ExperimentOptions) -> Result<Expe
         }
     );
     Ok(report)
+}
+
+/// Takes the lock file beside a run folder (`seed-1.lock` next to `seed-1/`), so that two
+/// grids on one suite never train the same run: `None` if another process holds it. The
+/// kernel releases the lock when its holder exits, however it exits.
+fn claim(run_dir: &Path) -> Result<Option<fs::File>> {
+    let mut path = run_dir.as_os_str().to_owned();
+    path.push(".lock");
+    let path = PathBuf::from(path);
+    if let Some(parent) = path.parent() {
+        fs::create_dir_all(parent)
+            .with_context(|| format!("cannot create {}", parent.display()))?;
+    }
+    let file = fs::File::options()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(&path)
+        .with_context(|| format!("cannot open the run lock {}", path.display()))?;
+    match file.try_lock() {
+        Ok(()) => Ok(Some(file)),
+        Err(fs::TryLockError::WouldBlock) => Ok(None),
+        Err(fs::TryLockError::Error(err)) => {
+            Err(err).with_context(|| format!("cannot lock {}", path.display()))
+        }
+    }
 }
 
 fn train_log(dir: &Path) -> PathBuf {
