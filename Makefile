@@ -42,7 +42,7 @@ test-fast: setup
 	$(CARGO) test --release --workspace --lib --bins
 	$(CARGO) test --release -p iob-agent --test core
 	$(CARGO) test --release -p iob-runtime --test rejects
-	$(CARGO) test --release -p iob --test cli --test report --test scripted_policies
+	$(CARGO) test --release -p iob --test cli --test report --test scripted_policies --test module_graph
 
 parity: build
 	"$$(bash deploy/setup.sh --print-python)" tests/parity/parity.py --iob $(IOB) --seeds 50 --steps 200

@@ -4,19 +4,23 @@
 //! learner broadcasts and its own source policies; the single-process [`crate::Agent`]
 //! runs the same code on its live networks.
 
-use iob_config::{AgentConfig, Algorithm, Warmup};
+use iob_config::{AgentConfig, Warmup};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use tch::{Device, Tensor};
 
 use crate::ensemble::Ensemble;
 use crate::error::{AgentError, Result};
+use crate::gating::check_setup;
 use crate::guidance::{self, Precision};
+use crate::host::to_vec;
 use crate::nets::Actor;
 use crate::policy::TanhGaussian;
 use crate::rng::{normal, rng_for, stream};
-use crate::sources::{SourcePolicy, query_sources, to_vec};
+use crate::sources::{SourcePolicy, query_sources};
 use crate::weights::Weights;
+
+pub use crate::gating::guidance_active;
 
 /// What the agent did at one state, and what the replay buffer must cache with it.
 #[derive(Debug, Clone, PartialEq)]
@@ -37,11 +41,6 @@ pub enum Mode {
     Explore,
     /// Evaluation: `tanh(mean)` of the target policy.
     Deterministic,
-}
-
-/// Whether eq. 6 guidance is in use at `env_step` (CUP and IOB, after `guidance_start`).
-pub fn guidance_active(cfg: &AgentConfig, sources: usize, env_step: u64) -> bool {
-    cfg.algorithm != Algorithm::Sac && sources > 0 && env_step >= cfg.guidance_start
 }
 
 /// The networks and settings one call of Behavior-π reads.
@@ -222,7 +221,7 @@ impl BehaviorPolicy {
         device: Device,
         seed: u64,
     ) -> Result<Self> {
-        crate::learner::check_setup(cfg, obs_dim, act_dim, &sources)?;
+        check_setup(cfg, obs_dim, act_dim, &sources)?;
         let mut init = rng_for(seed, stream::INIT);
         let actor = Actor::new(
             obs_dim,

@@ -10,7 +10,7 @@ use crate::error::Result;
 use crate::guidance::{self, Precision};
 use crate::learner::Agent;
 use crate::replay::Transition;
-use crate::rng::{normal, rng_for};
+use crate::rng::rng_for;
 use crate::sources::{RandomSource, SourcePolicy};
 
 /// The benchmark's shape and its result.
@@ -37,18 +37,18 @@ pub struct BenchReport {
 /// Fraction of replay states (`batches` actor minibatches) at which eq. 6 scored in bf16
 /// picks the same candidate as in fp32, with the same sampled actions.
 pub fn guidance_agreement(agent: &mut Agent, batches: usize) -> f64 {
-    let (b, a) = (agent.cfg.batch_size, agent.act_dim as i64);
-    let c = agent.sources.len() as i64 + 1;
-    let m = agent.cfg.guidance_samples as i64;
+    let (b, a) = (agent.config().batch_size, agent.act_dim() as i64);
+    let c = agent.source_count() as i64 + 1;
+    let m = agent.config().guidance_samples as i64;
     let alpha = agent.alpha();
     let (mut same, mut total) = (0i64, 0i64);
     for _ in 0..batches {
-        let batch = agent.replay.sample(b, &mut agent.update_rng, agent.device);
-        let pi = tch::no_grad(|| agent.actor.forward(&batch.obs));
+        let batch = agent.sample_update_batch(b);
+        let pi = tch::no_grad(|| agent.actor_net().forward(&batch.obs));
         let cands = guidance::candidate_set(&batch.source_mean, &batch.source_log_std, &pi);
-        let noise = normal(&mut agent.update_rng, &[c, m, b as i64, a], agent.device);
+        let noise = agent.update_noise(&[c, m, b as i64, a]);
         let full = guidance::select(
-            &agent.critics,
+            agent.critic_nets(),
             &batch.obs,
             &cands,
             &noise,
@@ -56,7 +56,7 @@ pub fn guidance_agreement(agent: &mut Agent, batches: usize) -> f64 {
             Precision::Fp32,
         );
         let low = guidance::select(
-            &agent.critics,
+            agent.critic_nets(),
             &batch.obs,
             &cands,
             &noise,

@@ -7,22 +7,23 @@
 //!
 //! Loading checks the format, the obs/action sizes, the architecture and every tensor's
 //! shape first, and says what does not match.
+//!
+//! This module is the file side (safetensors, manifest, format checks); which of the
+//! agent's tensors and counters go into a full checkpoint is `learner::state`.
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
 use iob_config::AgentConfig;
-use rand_chacha::ChaCha8Rng;
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 use serde::{Deserialize, Serialize};
 use tch::{Device, Tensor};
 
 use crate::adam::Adam;
 use crate::error::{AgentError, Result};
-use crate::learner::Agent;
+use crate::host::to_vec;
 use crate::nets::Actor;
 use crate::rng::{RngState, rng_for};
-use crate::sources::to_vec;
 use crate::weights::actor_params_mut;
 
 pub const CHECKPOINT_FORMAT: &str = "iob-checkpoint";
@@ -55,9 +56,10 @@ pub struct StateManifest {
     pub replay: Option<(usize, usize)>,
 }
 
-struct Owned {
-    shape: Vec<usize>,
-    bytes: Vec<u8>,
+/// A tensor's shape and little-endian `f32` bytes, ready to serialise.
+pub(crate) struct Owned {
+    pub(crate) shape: Vec<usize>,
+    pub(crate) bytes: Vec<u8>,
 }
 
 impl safetensors::View for &Owned {
@@ -75,18 +77,22 @@ impl safetensors::View for &Owned {
     }
 }
 
-fn f32_bytes(values: &[f32]) -> Vec<u8> {
+pub(crate) fn f32_bytes(values: &[f32]) -> Vec<u8> {
     values.iter().flat_map(|v| v.to_le_bytes()).collect()
 }
 
-fn owned(t: &Tensor) -> Result<Owned> {
+pub(crate) fn owned(t: &Tensor) -> Result<Owned> {
     Ok(Owned {
         shape: t.size().iter().map(|&s| s as usize).collect(),
         bytes: f32_bytes(&to_vec(&t.detach())?),
     })
 }
 
-fn write_file(path: &Path, tensors: &[(String, Owned)], manifest: &Manifest) -> Result<()> {
+pub(crate) fn write_file(
+    path: &Path,
+    tensors: &[(String, Owned)],
+    manifest: &Manifest,
+) -> Result<()> {
     let meta = HashMap::from([(
         "iob".to_owned(),
         serde_json::to_string(manifest).expect("a manifest serialises"),
@@ -108,13 +114,13 @@ fn write_file(path: &Path, tensors: &[(String, Owned)], manifest: &Manifest) -> 
 }
 
 /// A file read into memory with its manifest.
-struct Loaded {
+pub(crate) struct Loaded {
     path: PathBuf,
     bytes: Vec<u8>,
-    manifest: Manifest,
+    pub(crate) manifest: Manifest,
 }
 
-fn read_file(path: &Path, expect_format: &'static str) -> Result<Loaded> {
+pub(crate) fn read_file(path: &Path, expect_format: &'static str) -> Result<Loaded> {
     let bytes = std::fs::read(path).map_err(|source| AgentError::Io {
         action: "read",
         path: path.to_owned(),
@@ -154,11 +160,11 @@ fn read_file(path: &Path, expect_format: &'static str) -> Result<Loaded> {
 }
 
 impl Loaded {
-    fn tensors(&self) -> SafeTensors<'_> {
+    pub(crate) fn tensors(&self) -> SafeTensors<'_> {
         SafeTensors::deserialize(&self.bytes).expect("checked when read")
     }
 
-    fn mismatch(&self, what: String) -> AgentError {
+    pub(crate) fn mismatch(&self, what: String) -> AgentError {
         AgentError::Mismatch {
             path: self.path.clone(),
             what,
@@ -186,7 +192,12 @@ impl Loaded {
         Ok(v)
     }
 
-    fn values(&self, st: &SafeTensors<'_>, name: &str, shape: &[i64]) -> Result<Vec<f32>> {
+    pub(crate) fn values(
+        &self,
+        st: &SafeTensors<'_>,
+        name: &str,
+        shape: &[i64],
+    ) -> Result<Vec<f32>> {
         let v = self.view(st, name, shape)?;
         Ok(v.data()
             .chunks_exact(4)
@@ -194,7 +205,7 @@ impl Loaded {
             .collect())
     }
 
-    fn check_dims(&self, obs_dim: usize, act_dim: usize) -> Result<()> {
+    pub(crate) fn check_dims(&self, obs_dim: usize, act_dim: usize) -> Result<()> {
         let m = &self.manifest;
         if m.obs_dim != obs_dim || m.act_dim != act_dim {
             return Err(self.mismatch(format!(
@@ -206,7 +217,7 @@ impl Loaded {
     }
 
     /// Checks every `(name, tensor)` exists with the right shape, then copies them in.
-    fn load_tensors(&self, named: Vec<(String, &mut Tensor)>) -> Result<()> {
+    pub(crate) fn load_tensors(&self, named: Vec<(String, &mut Tensor)>) -> Result<()> {
         let st = self.tensors();
         let mut values = Vec::with_capacity(named.len());
         for (name, t) in &named {
@@ -245,7 +256,7 @@ pub fn read_manifest(path: &Path) -> Result<Manifest> {
     serde_json::from_str(json).map_err(|e| corrupt(format!("unreadable manifest ({e})")))
 }
 
-fn actor_tensors(actor: &Actor) -> Result<Vec<(String, Owned)>> {
+pub(crate) fn actor_tensors(actor: &Actor) -> Result<Vec<(String, Owned)>> {
     actor
         .named_params()
         .into_iter()
@@ -253,12 +264,12 @@ fn actor_tensors(actor: &Actor) -> Result<Vec<(String, Owned)>> {
         .collect()
 }
 
-fn named_mut_actor(actor: &mut Actor) -> Vec<(String, &mut Tensor)> {
+pub(crate) fn named_mut_actor(actor: &mut Actor) -> Vec<(String, &mut Tensor)> {
     let names: Vec<String> = actor.named_params().into_iter().map(|(n, _)| n).collect();
     names.into_iter().zip(actor_params_mut(actor)).collect()
 }
 
-fn adam_tensors(prefix: &str, opt: &Adam, out: &mut Vec<(String, Owned)>) -> Result<()> {
+pub(crate) fn adam_tensors(prefix: &str, opt: &Adam, out: &mut Vec<(String, Owned)>) -> Result<()> {
     for (i, (m, v)) in opt.moments().enumerate() {
         out.push((format!("{prefix}.m.{i}"), owned(m)?));
         out.push((format!("{prefix}.v.{i}"), owned(v)?));
@@ -266,187 +277,13 @@ fn adam_tensors(prefix: &str, opt: &Adam, out: &mut Vec<(String, Owned)>) -> Res
     Ok(())
 }
 
-fn adam_named<'a>(prefix: &str, opt: &'a mut Adam) -> Vec<(String, &'a mut Tensor)> {
+pub(crate) fn adam_named<'a>(prefix: &str, opt: &'a mut Adam) -> Vec<(String, &'a mut Tensor)> {
     let mut out: Vec<(String, &mut Tensor)> = Vec::new();
     for (i, (m, v)) in opt.m.iter_mut().zip(opt.v.iter_mut()).enumerate() {
         out.push((format!("{prefix}.m.{i}"), m));
         out.push((format!("{prefix}.v.{i}"), v));
     }
     out
-}
-
-fn architecture(cfg: &AgentConfig) -> (Vec<usize>, Vec<usize>, usize) {
-    (
-        cfg.actor_hidden.clone(),
-        cfg.critic_hidden.clone(),
-        cfg.critics,
-    )
-}
-
-impl Agent {
-    /// Writes a full checkpoint; `include_replay` also stores the replay buffer, which
-    /// makes the resumed run continue exactly.
-    pub fn save_checkpoint(&self, path: &Path, include_replay: bool) -> Result<()> {
-        let mut tensors = actor_tensors(&self.actor)?;
-        for (n, t) in self
-            .critics
-            .named_params("critic")
-            .into_iter()
-            .chain(self.targets.named_params("target"))
-        {
-            tensors.push((n, owned(t)?));
-        }
-        tensors.push(("log_alpha".into(), owned(&self.log_alpha)?));
-        adam_tensors("adam.actor", &self.actor_opt, &mut tensors)?;
-        adam_tensors("adam.critic", &self.critic_opt, &mut tensors)?;
-        adam_tensors("adam.alpha", &self.alpha_opt, &mut tensors)?;
-        let replay = if include_replay {
-            for (name, col, width) in self.replay.columns() {
-                let rows = col.len() / width.max(1);
-                tensors.push((
-                    format!("replay.{name}"),
-                    Owned {
-                        shape: vec![rows, width],
-                        bytes: f32_bytes(col),
-                    },
-                ));
-            }
-            Some((self.replay.len(), self.replay.cursor()))
-        } else {
-            None
-        };
-        let (update_rng, act_rng) = self.rng_states();
-        let manifest = Manifest {
-            format: CHECKPOINT_FORMAT.into(),
-            format_version: FORMAT_VERSION,
-            crate_version: env!("CARGO_PKG_VERSION").into(),
-            obs_dim: self.obs_dim,
-            act_dim: self.act_dim,
-            config: self.cfg.clone(),
-            state: Some(StateManifest {
-                seed: self.seed,
-                sources: self.source_names(),
-                updates: self.updates,
-                env_steps: self.env_steps,
-                adam_steps: [
-                    self.actor_opt.step,
-                    self.critic_opt.step,
-                    self.alpha_opt.step,
-                ],
-                update_rng: RngState::of(update_rng),
-                act_rng: RngState::of(act_rng),
-                replay,
-            }),
-        };
-        write_file(path, &tensors, &manifest)
-    }
-
-    /// Restores a full checkpoint into this agent (built with the same config, sizes and
-    /// sources). Nothing is changed unless everything matches.
-    pub fn load_checkpoint(&mut self, path: &Path) -> Result<()> {
-        let f = read_file(path, CHECKPOINT_FORMAT)?;
-        if f.manifest.format != CHECKPOINT_FORMAT {
-            return Err(f.mismatch(format!(
-                "it is an `{}` file, not a full checkpoint",
-                f.manifest.format
-            )));
-        }
-        f.check_dims(self.obs_dim, self.act_dim)?;
-        if architecture(&f.manifest.config) != architecture(&self.cfg) {
-            let (a, c, k) = architecture(&f.manifest.config);
-            return Err(f.mismatch(format!(
-                "it has actor {a:?}, critics {c:?} x {k}; this agent has actor {:?}, critics {:?} x {}",
-                self.cfg.actor_hidden, self.cfg.critic_hidden, self.cfg.critics
-            )));
-        }
-        let state = f
-            .manifest
-            .state
-            .clone()
-            .ok_or_else(|| f.mismatch("it has no training state".into()))?;
-        if state.sources.len() != self.sources.len() {
-            return Err(f.mismatch(format!(
-                "it was trained with {} source policies ({:?}), this agent has {} ({:?})",
-                state.sources.len(),
-                state.sources,
-                self.sources.len(),
-                self.source_names()
-            )));
-        }
-        if f.manifest.config != self.cfg {
-            tracing::warn!(path = %path.display(), "resuming with hyper-parameters that differ from the checkpoint's");
-        }
-        let restore_rng = |r: &RngState| -> Result<ChaCha8Rng> {
-            r.restore().ok_or_else(|| AgentError::Corrupt {
-                path: path.to_owned(),
-                kind: CHECKPOINT_FORMAT,
-                message: "bad RNG state".into(),
-            })
-        };
-        let (update_rng, act_rng) = (
-            restore_rng(&state.update_rng)?,
-            restore_rng(&state.act_rng)?,
-        );
-        // Validate everything before touching any tensor.
-        let mut replay = self.replay.clone();
-        if let Some((len, cursor)) = state.replay {
-            let st = f.tensors();
-            let widths: Vec<(&str, usize)> =
-                replay.columns().iter().map(|(n, _, w)| (*n, *w)).collect();
-            let mut cols = HashMap::new();
-            for (name, width) in widths {
-                let key = format!("replay.{name}");
-                let rows = st
-                    .tensor(&key)
-                    .map(|v| v.shape().first().copied().unwrap_or(0))
-                    .unwrap_or(0);
-                cols.insert(
-                    name.to_owned(),
-                    f.values(&st, &key, &[rows as i64, width as i64])?,
-                );
-            }
-            replay
-                .restore(len, cursor, |n| cols.remove(n))
-                .map_err(|m| f.mismatch(m))?;
-        }
-        let mut named = named_mut_actor(&mut self.actor);
-        let critic_names: Vec<String> = self
-            .critics
-            .named_params("critic")
-            .into_iter()
-            .map(|(n, _)| n)
-            .collect();
-        named.extend(critic_names.into_iter().zip(self.critics.params_mut()));
-        let target_names: Vec<String> = self
-            .targets
-            .named_params("target")
-            .into_iter()
-            .map(|(n, _)| n)
-            .collect();
-        named.extend(target_names.into_iter().zip(self.targets.params_mut()));
-        named.push(("log_alpha".into(), &mut self.log_alpha));
-        named.extend(adam_named("adam.actor", &mut self.actor_opt));
-        named.extend(adam_named("adam.critic", &mut self.critic_opt));
-        named.extend(adam_named("adam.alpha", &mut self.alpha_opt));
-        f.load_tensors(named)?;
-        self.actor_opt.step = state.adam_steps[0];
-        self.critic_opt.step = state.adam_steps[1];
-        self.alpha_opt.step = state.adam_steps[2];
-        self.updates = state.updates;
-        self.env_steps = state.env_steps;
-        self.update_rng = update_rng;
-        self.act_rng = act_rng;
-        self.seed = state.seed;
-        if state.replay.is_some() {
-            self.replay = replay;
-        }
-        Ok(())
-    }
-
-    /// Writes the actor alone, for use as a source policy ([`crate::ActorSource`]).
-    pub fn export_actor(&self, path: &Path) -> Result<()> {
-        export_actor_file(&self.actor, self.obs_dim, &self.cfg, path)
-    }
 }
 
 /// Writes `actor` as an exported actor; `config` must hold the hidden sizes and log-std

@@ -1,21 +1,25 @@
 //! The learner: SAC with a K-critic ensemble (eq. 2, eq. 8), plus IOB's guidance
 //! regularisation (eq. 6, eq. 7), one gradient step at a time (Algorithm 2, lines 12-21).
 
-use iob_config::{AgentConfig, Algorithm, BetaMode};
+use iob_config::{AgentConfig, BetaMode};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use tch::{Device, Kind, Tensor};
 
 use crate::adam::Adam;
-use crate::behavior::{Act, Acting, Mode, guidance_active};
+use crate::behavior::{Act, Acting, Mode};
 use crate::ensemble::Ensemble;
 use crate::error::{AgentError, Result};
+use crate::gating::{check_setup, guidance_active};
 use crate::guidance::{self, Precision};
+use crate::host::to_vec;
 use crate::nets::Actor;
-use crate::replay::{ReplayBuffer, Transition};
+use crate::replay::{Batch, ReplayBuffer, Transition};
 use crate::rng::{normal, rng_for, stream};
-use crate::sources::{SourceOutput, SourcePolicy, to_vec};
+use crate::sources::{SourceOutput, SourcePolicy};
 use crate::weights::{Weights, actor_params_mut};
+
+mod state;
 
 /// What one `update()` did (logged per update; `guidance_fractions` is Figure 5's data).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -53,76 +57,25 @@ pub struct UpdateMetrics {
 
 /// The whole learning state of one run.
 pub struct Agent {
-    pub(crate) cfg: AgentConfig,
-    pub(crate) obs_dim: usize,
-    pub(crate) act_dim: usize,
-    pub(crate) device: Device,
-    pub(crate) seed: u64,
-    pub(crate) actor: Actor,
-    pub(crate) critics: Ensemble,
-    pub(crate) targets: Ensemble,
-    pub(crate) log_alpha: Tensor,
-    pub(crate) actor_opt: Adam,
-    pub(crate) critic_opt: Adam,
-    pub(crate) alpha_opt: Adam,
-    pub(crate) sources: Vec<Box<dyn SourcePolicy>>,
-    pub(crate) replay: ReplayBuffer,
-    pub(crate) update_rng: ChaCha8Rng,
-    pub(crate) act_rng: ChaCha8Rng,
-    pub(crate) updates: u64,
-    pub(crate) env_steps: u64,
-    pub(crate) precision: Precision,
-}
-
-/// Checks that the config, the sizes and the sources fit together.
-pub(crate) fn check_setup(
-    cfg: &AgentConfig,
+    cfg: AgentConfig,
     obs_dim: usize,
     act_dim: usize,
-    sources: &[Box<dyn SourcePolicy>],
-) -> Result<()> {
-    if obs_dim == 0 || act_dim == 0 {
-        return Err(AgentError::Invalid(format!(
-            "obs_dim {obs_dim} and act_dim {act_dim} must be positive"
-        )));
-    }
-    match (cfg.algorithm, sources.is_empty()) {
-        (Algorithm::Sac, false) => {
-            return Err(AgentError::Invalid(
-                "SAC reuses no policies: pass no sources".into(),
-            ));
-        }
-        (Algorithm::Cup | Algorithm::Iob, true) => {
-            return Err(AgentError::Invalid(
-                "CUP and IOB need at least one source policy".into(),
-            ));
-        }
-        _ => {}
-    }
-    if let Some(s) = sources
-        .iter()
-        .find(|s| s.action_dim() != act_dim || s.obs_dim() != obs_dim)
-    {
-        return Err(AgentError::Source {
-            name: s.name().to_owned(),
-            message: format!(
-                "takes observations of size {} and acts in {} dimensions, the task has {obs_dim} and {act_dim}",
-                s.obs_dim(),
-                s.action_dim()
-            ),
-        });
-    }
-    if cfg.critics == 0
-        || cfg.batch_size == 0
-        || cfg.guidance_samples == 0
-        || cfg.actor_hidden.is_empty()
-        || cfg.critic_hidden.is_empty()
-    {
-        return Err(AgentError::Invalid(
-            "critics, batch_size, guidance_samples and hidden sizes must be positive".into(),
-        ));
-    }
-    Ok(())
+    device: Device,
+    seed: u64,
+    actor: Actor,
+    critics: Ensemble,
+    targets: Ensemble,
+    log_alpha: Tensor,
+    actor_opt: Adam,
+    critic_opt: Adam,
+    alpha_opt: Adam,
+    sources: Vec<Box<dyn SourcePolicy>>,
+    replay: ReplayBuffer,
+    update_rng: ChaCha8Rng,
+    act_rng: ChaCha8Rng,
+    updates: u64,
+    env_steps: u64,
+    precision: Precision,
 }
 
 impl Agent {
@@ -462,5 +415,32 @@ impl Agent {
 
     pub(crate) fn rng_states(&self) -> (&ChaCha8Rng, &ChaCha8Rng) {
         (&self.update_rng, &self.act_rng)
+    }
+
+    /// The target policy's network (crate diagnostics: [`crate::bench::guidance_agreement`]).
+    pub(crate) fn actor_net(&self) -> &Actor {
+        &self.actor
+    }
+
+    /// The critic ensemble (crate diagnostics: [`crate::bench::guidance_agreement`]).
+    pub(crate) fn critic_nets(&self) -> &Ensemble {
+        &self.critics
+    }
+
+    /// The number of source policies.
+    pub(crate) fn source_count(&self) -> usize {
+        self.sources.len()
+    }
+
+    /// A replay minibatch of `batch` rows drawn from the update RNG stream, on the agent's
+    /// device (crate diagnostics: [`crate::bench::guidance_agreement`]).
+    pub(crate) fn sample_update_batch(&mut self, batch: usize) -> Batch {
+        self.replay.sample(batch, &mut self.update_rng, self.device)
+    }
+
+    /// Standard normal noise of `shape` drawn from the update RNG stream, on the agent's
+    /// device (crate diagnostics: [`crate::bench::guidance_agreement`]).
+    pub(crate) fn update_noise(&mut self, shape: &[i64]) -> Tensor {
+        normal(&mut self.update_rng, shape, self.device)
     }
 }

@@ -5,6 +5,7 @@
 //! * [`nets`], [`ensemble`]: the actor, and the K-critic ensemble evaluated in one batched
 //!   matmul (`min_k Q_θk`, eq. 8).
 //! * [`guidance`]: the candidate set Π^s (eq. 5) and the guidance policy π_g (eq. 6).
+//! * [`gating`]: the setup check, and when eq. 6 guidance is on.
 //! * [`learner`]: [`Agent`], one gradient step of Algorithm 2 with the eq. 7 actor loss.
 //! * [`behavior`]: Behavior-π (Algorithm 1), also as a standalone [`BehaviorPolicy`] for
 //!   actor processes that receive [`Weights`].
@@ -25,7 +26,9 @@ pub mod device;
 pub mod distill;
 pub mod ensemble;
 pub mod error;
+pub mod gating;
 pub mod guidance;
+mod host;
 pub mod learner;
 pub mod nets;
 pub mod policy;

@@ -9,6 +9,7 @@ use tch::{Device, Tensor};
 
 use crate::checkpoint;
 use crate::error::{AgentError, Result};
+use crate::host::to_vec;
 use crate::nets::Actor;
 
 /// Pre-tanh `mean` and `log_std`, `[batch * A]` row-major each.
@@ -195,12 +196,6 @@ impl SourcePolicy for ActorSource {
             log_std: to_vec(&d.log_std)?,
         })
     }
-}
-
-pub(crate) fn to_vec(t: &Tensor) -> Result<Vec<f32>> {
-    Ok(Vec::<f32>::try_from(
-        t.to_device(Device::Cpu).contiguous().view([-1]),
-    )?)
 }
 
 fn check_obs(name: &str, obs: &[f32], batch: usize, obs_dim: usize) -> Result<()> {

@@ -10,8 +10,8 @@ use tch::Tensor;
 
 use crate::ensemble::Ensemble;
 use crate::error::{AgentError, Result};
+use crate::host::to_vec;
 use crate::nets::Actor;
-use crate::sources::to_vec;
 
 const MAGIC: &[u8; 4] = b"IOBW";
 const FORMAT: u32 = 1;

@@ -1,0 +1,62 @@
+//! The config's gates: whether an agent's setup is valid, and when eq. 6 guidance is on.
+
+use iob_config::{AgentConfig, Algorithm};
+
+use crate::error::{AgentError, Result};
+use crate::sources::SourcePolicy;
+
+/// Whether eq. 6 guidance is in use at `env_step` (CUP and IOB, after `guidance_start`).
+pub fn guidance_active(cfg: &AgentConfig, sources: usize, env_step: u64) -> bool {
+    cfg.algorithm != Algorithm::Sac && sources > 0 && env_step >= cfg.guidance_start
+}
+
+/// Checks that the config, the sizes and the sources fit together.
+pub(crate) fn check_setup(
+    cfg: &AgentConfig,
+    obs_dim: usize,
+    act_dim: usize,
+    sources: &[Box<dyn SourcePolicy>],
+) -> Result<()> {
+    if obs_dim == 0 || act_dim == 0 {
+        return Err(AgentError::Invalid(format!(
+            "obs_dim {obs_dim} and act_dim {act_dim} must be positive"
+        )));
+    }
+    match (cfg.algorithm, sources.is_empty()) {
+        (Algorithm::Sac, false) => {
+            return Err(AgentError::Invalid(
+                "SAC reuses no policies: pass no sources".into(),
+            ));
+        }
+        (Algorithm::Cup | Algorithm::Iob, true) => {
+            return Err(AgentError::Invalid(
+                "CUP and IOB need at least one source policy".into(),
+            ));
+        }
+        _ => {}
+    }
+    if let Some(s) = sources
+        .iter()
+        .find(|s| s.action_dim() != act_dim || s.obs_dim() != obs_dim)
+    {
+        return Err(AgentError::Source {
+            name: s.name().to_owned(),
+            message: format!(
+                "takes observations of size {} and acts in {} dimensions, the task has {obs_dim} and {act_dim}",
+                s.obs_dim(),
+                s.action_dim()
+            ),
+        });
+    }
+    if cfg.critics == 0
+        || cfg.batch_size == 0
+        || cfg.guidance_samples == 0
+        || cfg.actor_hidden.is_empty()
+        || cfg.critic_hidden.is_empty()
+    {
+        return Err(AgentError::Invalid(
+            "critics, batch_size, guidance_samples and hidden sizes must be positive".into(),
+        ));
+    }
+    Ok(())
+}

@@ -1,0 +1,189 @@
+//! The agent's state dict: which of [`Agent`]'s tensors and counters a full checkpoint holds.
+
+use std::collections::HashMap;
+use std::path::Path;
+
+use iob_config::AgentConfig;
+use rand_chacha::ChaCha8Rng;
+
+use super::Agent;
+use crate::checkpoint::{
+    CHECKPOINT_FORMAT, FORMAT_VERSION, Manifest, Owned, StateManifest, actor_tensors, adam_named,
+    adam_tensors, export_actor_file, f32_bytes, named_mut_actor, owned, read_file, write_file,
+};
+use crate::error::{AgentError, Result};
+use crate::rng::RngState;
+
+fn architecture(cfg: &AgentConfig) -> (Vec<usize>, Vec<usize>, usize) {
+    (
+        cfg.actor_hidden.clone(),
+        cfg.critic_hidden.clone(),
+        cfg.critics,
+    )
+}
+
+impl Agent {
+    /// Writes a full checkpoint; `include_replay` also stores the replay buffer, which
+    /// makes the resumed run continue exactly.
+    pub fn save_checkpoint(&self, path: &Path, include_replay: bool) -> Result<()> {
+        let mut tensors = actor_tensors(&self.actor)?;
+        for (n, t) in self
+            .critics
+            .named_params("critic")
+            .into_iter()
+            .chain(self.targets.named_params("target"))
+        {
+            tensors.push((n, owned(t)?));
+        }
+        tensors.push(("log_alpha".into(), owned(&self.log_alpha)?));
+        adam_tensors("adam.actor", &self.actor_opt, &mut tensors)?;
+        adam_tensors("adam.critic", &self.critic_opt, &mut tensors)?;
+        adam_tensors("adam.alpha", &self.alpha_opt, &mut tensors)?;
+        let replay = if include_replay {
+            for (name, col, width) in self.replay.columns() {
+                let rows = col.len() / width.max(1);
+                tensors.push((
+                    format!("replay.{name}"),
+                    Owned {
+                        shape: vec![rows, width],
+                        bytes: f32_bytes(col),
+                    },
+                ));
+            }
+            Some((self.replay.len(), self.replay.cursor()))
+        } else {
+            None
+        };
+        let (update_rng, act_rng) = self.rng_states();
+        let manifest = Manifest {
+            format: CHECKPOINT_FORMAT.into(),
+            format_version: FORMAT_VERSION,
+            crate_version: env!("CARGO_PKG_VERSION").into(),
+            obs_dim: self.obs_dim,
+            act_dim: self.act_dim,
+            config: self.cfg.clone(),
+            state: Some(StateManifest {
+                seed: self.seed,
+                sources: self.source_names(),
+                updates: self.updates,
+                env_steps: self.env_steps,
+                adam_steps: [
+                    self.actor_opt.step,
+                    self.critic_opt.step,
+                    self.alpha_opt.step,
+                ],
+                update_rng: RngState::of(update_rng),
+                act_rng: RngState::of(act_rng),
+                replay,
+            }),
+        };
+        write_file(path, &tensors, &manifest)
+    }
+
+    /// Restores a full checkpoint into this agent (built with the same config, sizes and
+    /// sources). Nothing is changed unless everything matches.
+    pub fn load_checkpoint(&mut self, path: &Path) -> Result<()> {
+        let f = read_file(path, CHECKPOINT_FORMAT)?;
+        if f.manifest.format != CHECKPOINT_FORMAT {
+            return Err(f.mismatch(format!(
+                "it is an `{}` file, not a full checkpoint",
+                f.manifest.format
+            )));
+        }
+        f.check_dims(self.obs_dim, self.act_dim)?;
+        if architecture(&f.manifest.config) != architecture(&self.cfg) {
+            let (a, c, k) = architecture(&f.manifest.config);
+            return Err(f.mismatch(format!(
+                "it has actor {a:?}, critics {c:?} x {k}; this agent has actor {:?}, critics {:?} x {}",
+                self.cfg.actor_hidden, self.cfg.critic_hidden, self.cfg.critics
+            )));
+        }
+        let state = f
+            .manifest
+            .state
+            .clone()
+            .ok_or_else(|| f.mismatch("it has no training state".into()))?;
+        if state.sources.len() != self.sources.len() {
+            return Err(f.mismatch(format!(
+                "it was trained with {} source policies ({:?}), this agent has {} ({:?})",
+                state.sources.len(),
+                state.sources,
+                self.sources.len(),
+                self.source_names()
+            )));
+        }
+        if f.manifest.config != self.cfg {
+            tracing::warn!(path = %path.display(), "resuming with hyper-parameters that differ from the checkpoint's");
+        }
+        let restore_rng = |r: &RngState| -> Result<ChaCha8Rng> {
+            r.restore().ok_or_else(|| AgentError::Corrupt {
+                path: path.to_owned(),
+                kind: CHECKPOINT_FORMAT,
+                message: "bad RNG state".into(),
+            })
+        };
+        let (update_rng, act_rng) = (
+            restore_rng(&state.update_rng)?,
+            restore_rng(&state.act_rng)?,
+        );
+        // Validate everything before touching any tensor.
+        let mut replay = self.replay.clone();
+        if let Some((len, cursor)) = state.replay {
+            let st = f.tensors();
+            let widths: Vec<(&str, usize)> =
+                replay.columns().iter().map(|(n, _, w)| (*n, *w)).collect();
+            let mut cols = HashMap::new();
+            for (name, width) in widths {
+                let key = format!("replay.{name}");
+                let rows = st
+                    .tensor(&key)
+                    .map(|v| v.shape().first().copied().unwrap_or(0))
+                    .unwrap_or(0);
+                cols.insert(
+                    name.to_owned(),
+                    f.values(&st, &key, &[rows as i64, width as i64])?,
+                );
+            }
+            replay
+                .restore(len, cursor, |n| cols.remove(n))
+                .map_err(|m| f.mismatch(m))?;
+        }
+        let mut named = named_mut_actor(&mut self.actor);
+        let critic_names: Vec<String> = self
+            .critics
+            .named_params("critic")
+            .into_iter()
+            .map(|(n, _)| n)
+            .collect();
+        named.extend(critic_names.into_iter().zip(self.critics.params_mut()));
+        let target_names: Vec<String> = self
+            .targets
+            .named_params("target")
+            .into_iter()
+            .map(|(n, _)| n)
+            .collect();
+        named.extend(target_names.into_iter().zip(self.targets.params_mut()));
+        named.push(("log_alpha".into(), &mut self.log_alpha));
+        named.extend(adam_named("adam.actor", &mut self.actor_opt));
+        named.extend(adam_named("adam.critic", &mut self.critic_opt));
+        named.extend(adam_named("adam.alpha", &mut self.alpha_opt));
+        f.load_tensors(named)?;
+        self.actor_opt.step = state.adam_steps[0];
+        self.critic_opt.step = state.adam_steps[1];
+        self.alpha_opt.step = state.adam_steps[2];
+        self.updates = state.updates;
+        self.env_steps = state.env_steps;
+        self.update_rng = update_rng;
+        self.act_rng = act_rng;
+        self.seed = state.seed;
+        if state.replay.is_some() {
+            self.replay = replay;
+        }
+        Ok(())
+    }
+
+    /// Writes the actor alone, for use as a source policy ([`crate::ActorSource`]).
+    pub fn export_actor(&self, path: &Path) -> Result<()> {
+        export_actor_file(&self.actor, self.obs_dim, &self.cfg, path)
+    }
+}
