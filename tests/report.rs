@@ -92,6 +92,22 @@ fn write_runs(root: &Path) {
     write_run(root, "push-v3", "iob", 4, &[0.0]);
 }
 
+/// `iob report ARGS --json`, which must succeed, as JSON.
+fn report_json(args: &[&std::ffi::OsStr]) -> serde_json::Value {
+    let out = iob()
+        .arg("report")
+        .args(args)
+        .arg("--json")
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
 fn close(a: &serde_json::Value, b: f64) -> bool {
     a.as_f64().is_some_and(|a| (a - b).abs() < 1e-9)
 }
@@ -237,17 +253,11 @@ fn reference_runs_can_come_from_another_folder() {
     }
     // A SAC run in the variant folder is replaced by the reference folder's runs.
     write_run(variant.path(), "push-v3", "sac", 1, &[1.0, 1.0, 1.0]);
-    let out = iob()
-        .arg("report")
-        .arg(variant.path())
-        .arg("--reference-dir")
-        .arg(main.path())
-        .arg("--json")
-        .output()
-        .unwrap();
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success(), "{stderr}");
-    let json: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let json = report_json(&[
+        variant.path().as_os_str(),
+        "--reference-dir".as_ref(),
+        main.path().as_os_str(),
+    ]);
     let push = &json["tasks"]["push-v3"];
     assert!(close(&push["sac"]["auc"], 0.3), "{push}");
     assert_eq!(push["sac"]["seeds"], 3);
