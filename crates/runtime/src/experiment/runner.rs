@@ -122,45 +122,8 @@ pub fn run_experiment(suite: &Suite, options: &ExperimentOptions) -> Result<Expe
             let Some((run, planned)) = queue.pop_front() else {
                 break;
             };
-            // Claim the run, then look again: the plan may be stale, since another grid
-            // may have started or finished this run since it was made.
-            let lock = match claim(&run.dir) {
-                Ok(Some(lock)) => lock,
-                Ok(None) => {
-                    println!("skipped {}: another grid is running it", run.dir.display());
-                    report.skipped += 1;
-                    continue;
-                }
-                Err(err) => {
-                    println!("failed  {}: {err:#}", run.dir.display());
-                    let log = train_log(&run.dir);
-                    report.failed.push((run.dir, log));
-                    continue;
-                }
-            };
-            let action = match decide(suite, &run) {
-                Ok((_, Action::Skip)) => {
-                    report.skipped += 1;
-                    continue;
-                }
-                Ok((_, action)) => action,
-                Err(err) => {
-                    println!("failed  {}: {err:#}", run.dir.display());
-                    let log = train_log(&run.dir);
-                    report.failed.push((run.dir, log));
-                    continue;
-                }
-            };
-            if action != planned {
-                println!(
-                    "{}: {} now, not {} as planned",
-                    run.dir.display(),
-                    action.describe(),
-                    planned.describe()
-                );
-            }
-            match start_run(suite, &run, action, &options.exe, &commit, dirty) {
-                Ok(child) => {
+            match begin_run(suite, &run, planned, options, &commit, dirty) {
+                Ok(Some((child, action, lock))) => {
                     if action == Action::Resume {
                         report.resumed += 1;
                     } else {
@@ -168,6 +131,7 @@ pub fn run_experiment(suite: &Suite, options: &ExperimentOptions) -> Result<Expe
                     }
                     running.push((run, child, Instant::now(), lock));
                 }
+                Ok(None) => report.skipped += 1,
                 Err(err) => {
                     println!("failed  {}: {err:#}", run.dir.display());
                     let log = train_log(&run.dir);
@@ -208,6 +172,37 @@ pub fn run_experiment(suite: &Suite, options: &ExperimentOptions) -> Result<Expe
         }
     );
     Ok(report)
+}
+
+/// Claims `run`, looks at its folder again (the plan may be stale: another grid may have
+/// started or finished the run since it was made) and starts its child: the child, what
+/// was done, and the lock to hold while it runs; `None` if there is nothing to do now.
+fn begin_run(
+    suite: &Suite,
+    run: &PlannedRun,
+    planned: Action,
+    options: &ExperimentOptions,
+    commit: &Option<String>,
+    dirty: Option<bool>,
+) -> Result<Option<(Child, Action, fs::File)>> {
+    let Some(lock) = claim(&run.dir)? else {
+        println!("skipped {}: another grid is running it", run.dir.display());
+        return Ok(None);
+    };
+    let (_, action) = decide(suite, run)?;
+    if action == Action::Skip {
+        return Ok(None);
+    }
+    if action != planned {
+        println!(
+            "{}: {} now, not {} as planned",
+            run.dir.display(),
+            action.describe(),
+            planned.describe()
+        );
+    }
+    let child = start_run(suite, run, action, &options.exe, commit, dirty)?;
+    Ok(Some((child, action, lock)))
 }
 
 /// Takes the lock file beside a run folder (`seed-1.lock` next to `seed-1/`), so that two
