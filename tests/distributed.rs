@@ -606,12 +606,12 @@ batch_size = 128
 random_steps = 500
 guidance_start = 0
 replay_capacity = 100000
+updates_per_step = 1.0
 [distributed]
 transport = "iceoryx2"
 listen = "127.0.0.1:0"
 batch_transitions = 10
 weights_every = 10
-samples_per_insert = 1.0
 rate_tolerance = 20
 "#;
 

@@ -13,7 +13,7 @@
 //! * [`replay`]: the replay buffer, which caches the sources' outputs per transition.
 //! * [`adam`], [`checkpoint`], [`weights`]: optimiser state, exact resume, broadcasts.
 //! * [`distill`]: behaviour cloning of an expert into an actor (`iob sources distill`).
-//! * [`run_loop`]: a minimal single-process environment loop and evaluation.
+//! * [`evaluation`]: deterministic-policy evaluation (success rate, mean return).
 //! * [`bench`]: `iob bench learner`.
 //!
 //! SAC is IOB without sources; CUP is IOB with ε = 0 (no behaviour transfer).
@@ -26,6 +26,7 @@ pub mod device;
 pub mod distill;
 pub mod ensemble;
 pub mod error;
+pub mod evaluation;
 pub mod gating;
 pub mod guidance;
 mod host;
@@ -34,7 +35,6 @@ pub mod nets;
 pub mod policy;
 pub mod replay;
 pub mod rng;
-pub mod run_loop;
 pub mod sources;
 pub mod weights;
 
@@ -44,10 +44,10 @@ pub use checkpoint::{Manifest, read_manifest};
 pub use device::{parse_device, set_threads};
 pub use distill::{Demonstrations, DistillOptions, Distilled, distill, mean_log_likelihood};
 pub use error::{AgentError, Result};
+pub use evaluation::{EvalResult, evaluate};
 pub use guidance::Precision;
 pub use learner::{Agent, UpdateMetrics};
 pub use replay::{ReplayBuffer, Transition};
-pub use run_loop::{EvalResult, LoopOptions, LoopReport, evaluate, run_loop};
 pub use sources::{
     ActorSource, RandomSource, ScriptedFn, ScriptedSource, SourceOutput, SourcePolicy,
     build_sources,

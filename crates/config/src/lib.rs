@@ -207,7 +207,14 @@ pub struct AgentConfig {
     /// With `warmup = "sources"`, steps each source acts for before the next takes over
     /// (Meta-World's episode length, so that each warm-up episode follows one source).
     pub warmup_block: u64,
-    /// Gradient updates per environment step.
+    /// Gradient updates per environment step (Algorithm 2), for `iob train` and for the
+    /// distributed learner's rate limiter alike. Reverb calls this ratio
+    /// `samples_per_insert`, but counts items: there one sample is one item, here one update
+    /// samples a whole batch (`batch_size` transitions) per inserted transition, so Reverb's
+    /// figure for the same run would be `updates_per_step · batch_size`. The former key
+    /// `distributed.samples_per_insert` is deprecated: it is accepted when it equals this
+    /// one (or stands in for it when this key is not written), refused when they differ, and
+    /// never written into a resolved config.
     pub updates_per_step: f64,
     /// Transitions kept in replay.
     pub replay_capacity: usize,
@@ -304,8 +311,11 @@ pub struct DistributedConfig {
     pub batch_transitions: usize,
     /// Broadcast weights every this many updates.
     pub weights_every: u64,
-    /// Target updates per environment step (Reverb's samples-per-insert, in updates).
-    pub samples_per_insert: f64,
+    /// Deprecated spelling of `agent.updates_per_step` (the ratio the rate limiter keeps),
+    /// read only to check old configs (resolved configs of earlier runs hold both keys);
+    /// [`RunConfig::parse`] resolves it and leaves `None`, and it is never written.
+    #[serde(rename = "samples_per_insert", default, skip_serializing)]
+    deprecated_samples_per_insert: Option<f64>,
     /// How far (in env steps) the ratio may drift before the faster side waits.
     pub rate_tolerance: f64,
     /// Shared secret actors must present (gRPC metadata); empty: none.
@@ -325,7 +335,7 @@ impl Default for DistributedConfig {
             actors: 2,
             batch_transitions: 64,
             weights_every: 100,
-            samples_per_insert: 1.0,
+            deprecated_samples_per_insert: None,
             rate_tolerance: 1000.0,
             token: String::new(),
             tls_cert: None,
@@ -348,12 +358,13 @@ impl RunConfig {
 
     /// Parses and validates TOML text; `origin` names the file in errors.
     pub fn parse(text: &str, origin: &Path) -> Result<Self, ConfigError> {
-        let config: RunConfig = toml::from_str(text).map_err(|err| ConfigError::Parse {
+        let mut config: RunConfig = toml::from_str(text).map_err(|err| ConfigError::Parse {
             path: origin.to_owned(),
             message: err.to_string(),
         })?;
         config
-            .validate()
+            .resolve_deprecated(text)
+            .and_then(|()| config.validate())
             .map_err(|(key, message)| ConfigError::Invalid {
                 path: origin.to_owned(),
                 key,

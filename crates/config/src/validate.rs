@@ -54,6 +54,38 @@ fn in_unit_interval(value: f64, key: &str, open_right: bool) -> Result<(), Inval
 }
 
 impl RunConfig {
+    /// Folds the deprecated `distributed.samples_per_insert` into `agent.updates_per_step`,
+    /// the one key for that ratio: equal values (what every resolved config of an earlier
+    /// run holds) are accepted, a value written without `agent.updates_per_step` stands in
+    /// for it, and two different values are refused with both keys named. Afterwards the
+    /// deprecated field is `None`, so that a config read back equals one that never had it.
+    pub(crate) fn resolve_deprecated(&mut self, text: &str) -> Result<(), Invalid> {
+        const OLD: &str = "distributed.samples_per_insert";
+        let Some(old) = self.distributed.deprecated_samples_per_insert.take() else {
+            return Ok(());
+        };
+        positive(old, OLD)?;
+        let updates_written = toml::from_str::<toml::Table>(text)
+            .ok()
+            .and_then(|t| t.get("agent")?.get("updates_per_step").cloned())
+            .is_some();
+        if !updates_written {
+            self.agent.updates_per_step = old;
+            return Ok(());
+        }
+        let new = self.agent.updates_per_step;
+        check(
+            old == new,
+            OLD,
+            format!(
+                "(deprecated) is {old} but `agent.updates_per_step` is {new}: both keys name \
+                 the gradient updates per environment step, which `iob train` and the \
+                 distributed learner now both take from `agent.updates_per_step`; remove \
+                 `{OLD}`"
+            ),
+        )
+    }
+
     pub(crate) fn validate(&self) -> Result<(), Invalid> {
         self.run.validate()?;
         check(
@@ -240,7 +272,6 @@ impl DistributedConfig {
             "distributed.weights_every",
             "must be at least 1",
         )?;
-        positive(self.samples_per_insert, "distributed.samples_per_insert")?;
         positive(self.rate_tolerance, "distributed.rate_tolerance")?;
         check(
             self.tls_cert.is_some() == self.tls_key.is_some(),
@@ -354,6 +385,53 @@ mod tests {
                 "{err}"
             );
         }
+    }
+
+    #[test]
+    fn deprecated_samples_per_insert_is_accepted_when_it_agrees() {
+        // What the resolved config of every earlier run holds: both keys, equal.
+        let both = "[agent]\nupdates_per_step = 1.0\n[distributed]\nsamples_per_insert = 1.0\n";
+        let old = parse(&format!("{SOURCES}{both}")).unwrap();
+        assert_eq!(old, parse(SOURCES).unwrap(), "the old key leaves no trace");
+        let both = "[agent]\nupdates_per_step = 0.5\n[distributed]\nsamples_per_insert = 0.5\n";
+        assert_eq!(
+            parse(&format!("{SOURCES}{both}"))
+                .unwrap()
+                .agent
+                .updates_per_step,
+            0.5
+        );
+        // Written alone, the old key stands in for the new one.
+        let alone = parse(&format!(
+            "{SOURCES}[distributed]\nsamples_per_insert = 2.0\n"
+        ))
+        .unwrap();
+        assert_eq!(alone.agent.updates_per_step, 2.0);
+        // It is never written again, so a resolved config has only the new key.
+        let text = alone.to_toml();
+        assert!(!text.contains("samples_per_insert"), "{text}");
+        assert!(text.contains("updates_per_step = 2.0"), "{text}");
+        assert_eq!(parse(&text).unwrap(), alone);
+    }
+
+    #[test]
+    fn deprecated_samples_per_insert_that_disagrees_names_both_keys() {
+        let text = format!(
+            "{SOURCES}[agent]\nupdates_per_step = 1.0\n[distributed]\nsamples_per_insert = 2.0\n"
+        );
+        let err = parse(&text).unwrap_err();
+        assert!(
+            err.contains("test.toml")
+                && err.contains("`distributed.samples_per_insert`")
+                && err.contains("`agent.updates_per_step`")
+                && err.contains("deprecated"),
+            "{err}"
+        );
+        let err = parse(&format!(
+            "{SOURCES}[distributed]\nsamples_per_insert = -1.0\n"
+        ))
+        .unwrap_err();
+        assert!(err.contains("`distributed.samples_per_insert`"), "{err}");
     }
 
     #[test]

@@ -12,6 +12,8 @@
 //! * [`launch`]: one learner and N actors on this machine, supervised.
 //! * [`status`]: the learner's status as a table, JSON or a progress line.
 //! * [`metrics`]: what the trainer and the learner share (CSV rows, evaluation, seeds).
+//! * [`run_end`]: evaluations, checkpoints and the end of a run (final evaluation,
+//!   checkpoint, exported actor, summary), the same for the trainer and the learner.
 //! * [`run_dir`]: a run's folder, its CSV metrics and their [`tensorboard`] mirror.
 //! * [`sources_zoo`]: source policies made for transfer (`iob sources`).
 //! * [`pipeline_bench`]: what shipping transitions costs the actors (`iob bench transport`).
@@ -25,6 +27,7 @@ pub mod metrics;
 pub mod pipeline_bench;
 pub mod rate_limiter;
 pub mod run_dir;
+pub mod run_end;
 pub mod sources_zoo;
 pub mod status;
 pub mod tensorboard;

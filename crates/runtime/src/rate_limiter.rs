@@ -1,7 +1,13 @@
 //! The learner's rate limiter, in the spirit of Reverb's `SampleToInsertRatio`: it keeps
-//! gradient updates per environment step at `samples_per_insert` (Algorithm 2 takes
-//! `updates_per_step` updates after every step) however fast the actors and the learner
-//! happen to be, by making the faster side wait.
+//! gradient updates per environment step at `agent.updates_per_step`, the ratio
+//! `iob train` keeps too (Algorithm 2 takes that many updates after every step), however
+//! fast the actors and the learner happen to be, by making the faster side wait.
+//!
+//! Reverb's `samples_per_insert` counts sampled items per inserted item. Here the unit is
+//! the update: one update samples a whole batch (`agent.batch_size` transitions), and it is
+//! owed per inserted transition (env step), so Reverb's figure for the same run would be
+//! `updates_per_step · batch_size`. (`distributed.samples_per_insert` was an earlier key
+//! for this same ratio; the config crate still accepts it when it agrees.)
 //!
 //! * Learner ahead (no data owed an update): it may not update, and waits for batches.
 //!   Updating past the data would replay the same transitions more often than the
@@ -14,12 +20,16 @@
 //! Only steps inserted while the agent is ready to update count (the trainer gives no
 //! update credit during the random-action phase or before replay holds a batch either).
 
+use iob_config::RunConfig;
 use serde::{Deserialize, Serialize};
 
 /// Decides which side of the learner loop may run.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct RateLimiter {
-    samples_per_insert: f64,
+    /// Target updates per counted env step (`agent.updates_per_step`; learner checkpoints
+    /// written before the rename call it `samples_per_insert`).
+    #[serde(alias = "samples_per_insert")]
+    updates_per_step: f64,
     tolerance: f64,
     /// Env steps inserted while the agent was ready to update.
     inserted: u64,
@@ -28,13 +38,22 @@ pub struct RateLimiter {
 }
 
 impl RateLimiter {
-    pub fn new(samples_per_insert: f64, tolerance: f64) -> Self {
+    pub fn new(updates_per_step: f64, tolerance: f64) -> Self {
         Self {
-            samples_per_insert,
+            updates_per_step,
             tolerance,
             inserted: 0,
             updates: 0,
         }
+    }
+
+    /// The limiter a run asks for: `agent.updates_per_step` updates per env step, with
+    /// `distributed.rate_tolerance` env steps of slack.
+    pub fn for_run(config: &RunConfig) -> Self {
+        Self::new(
+            config.agent.updates_per_step,
+            config.distributed.rate_tolerance,
+        )
     }
 
     /// Counts `n` inserted env steps that earn update credit.
@@ -48,12 +67,12 @@ impl RateLimiter {
 
     /// Updates owed to the data inserted so far (negative: the learner is ahead).
     pub fn owed_updates(&self) -> f64 {
-        self.samples_per_insert * self.inserted as f64 - self.updates as f64
+        self.updates_per_step * self.inserted as f64 - self.updates as f64
     }
 
     /// Env steps inserted but not yet matched by updates.
     pub fn lag_steps(&self) -> f64 {
-        self.owed_updates() / self.samples_per_insert
+        self.owed_updates() / self.updates_per_step
     }
 
     /// Whether one more update keeps updates per step at or below the target.
@@ -77,11 +96,12 @@ impl RateLimiter {
         }
     }
 
-    /// The settings come from the config, the counters from a checkpoint: a resumed run may
-    /// change the ratio or tolerance.
-    pub fn with_settings(mut self, samples_per_insert: f64, tolerance: f64) -> Self {
-        self.samples_per_insert = samples_per_insert;
-        self.tolerance = tolerance;
+    /// The settings come from the config (as in [`RateLimiter::for_run`]), the counters from
+    /// a checkpoint: a resumed run may change the ratio or tolerance.
+    pub fn with_settings_of(mut self, config: &RunConfig) -> Self {
+        let fresh = Self::for_run(config);
+        self.updates_per_step = fresh.updates_per_step;
+        self.tolerance = fresh.tolerance;
         self
     }
 }
@@ -89,6 +109,41 @@ impl RateLimiter {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn config(text: &str) -> RunConfig {
+        RunConfig::parse(
+            &format!("[agent]\nalgorithm = \"sac\"\n{text}"),
+            std::path::Path::new("limiter.toml"),
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn the_target_is_agent_updates_per_step() {
+        let c = config("updates_per_step = 2.0\n[distributed]\nrate_tolerance = 7.0\n");
+        let r = RateLimiter::for_run(&c);
+        assert_eq!(r, RateLimiter::new(2.0, 7.0));
+        // A config that still spells the ratio the old way, as earlier runs' configs do.
+        let old = config("updates_per_step = 0.5\n[distributed]\nsamples_per_insert = 0.5\n");
+        assert_eq!(RateLimiter::for_run(&old).updates_per_step, 0.5);
+        // On resume the counters are kept and the ratio is the config's.
+        let mut counted = RateLimiter::new(1.0, 100.0);
+        counted.inserted(10);
+        counted.updated();
+        let resumed = counted.clone().with_settings_of(&c);
+        assert_eq!(resumed.ratio(), counted.ratio());
+        assert_eq!(resumed.owed_updates(), 2.0 * 10.0 - 1.0);
+        assert_eq!(resumed.tolerance, 7.0);
+    }
+
+    #[test]
+    fn counters_checkpointed_under_the_old_field_name_still_load() {
+        let json = r#"{"samples_per_insert": 1.0, "tolerance": 5.0, "inserted": 4, "updates": 3}"#;
+        let r: RateLimiter = serde_json::from_str(json).unwrap();
+        assert_eq!(r.owed_updates(), 1.0);
+        let again = serde_json::to_string(&r).unwrap();
+        assert!(again.contains("\"updates_per_step\""), "{again}");
+    }
 
     #[test]
     fn learner_waits_for_data_when_ahead() {

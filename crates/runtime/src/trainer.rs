@@ -12,7 +12,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
-use iob_agent::{Agent, EvalResult, Mode, Transition};
+use iob_agent::{Agent, Mode, Transition};
 use iob_config::RunConfig;
 use iob_env::{Environment, VecEnv};
 use serde::{Deserialize, Serialize};
@@ -21,10 +21,9 @@ use crate::envs::{make_env, make_sources};
 use crate::metrics::{
     EvalRecord, MetricsWindow, boundary_seed, candidate_columns, next_multiple, progress_bar,
 };
-use crate::run_dir::{CsvLog, RunDir, read_checkpoint_state, write_checkpoint};
-
-/// Name of the newest full checkpoint inside `<run>/checkpoints/`.
-pub const LATEST: &str = "latest.safetensors";
+use crate::run_dir::{CsvLog, RunDir, read_checkpoint_state};
+use crate::run_end::{Counters, Outcome, RunEnd};
+pub use crate::run_end::{LATEST, TrainSummary};
 /// The trainer's own counters, saved beside each checkpoint.
 const TRAINER_STATE: &str = "trainer.json";
 
@@ -48,28 +47,10 @@ struct TrainerState {
     eval: EvalRecord,
 }
 
-/// The summary written to `summary.json` and returned to the caller.
-#[derive(Debug, Clone, Serialize, Deserialize)]
-pub struct TrainSummary {
-    pub run_dir: PathBuf,
-    pub task: String,
-    pub algorithm: String,
-    pub env_steps: u64,
-    pub updates: u64,
-    pub episodes: u64,
-    pub wall_seconds: f64,
-    pub env_steps_per_sec: f64,
-    /// The first evaluation (env step) with a success rate above zero.
-    pub first_success_step: Option<u64>,
-    pub best_success_rate: Option<f64>,
-    /// The evaluation at the end of training.
-    pub final_success_rate: Option<f64>,
-    pub final_mean_return: Option<f64>,
-    /// Whether the run stopped early (Ctrl-C / SIGTERM) after a final checkpoint.
-    pub interrupted: bool,
-    /// Whether an evaluation reached `run.stop_at_success` before the budget was spent.
-    #[serde(default)]
-    pub stopped_at_success: bool,
+impl Counters for TrainerState {
+    fn eval_record(&mut self) -> &mut EvalRecord {
+        &mut self.eval
+    }
 }
 
 /// Trains from scratch into a new run folder.
@@ -111,7 +92,8 @@ struct Trainer {
     run: RunDir,
     agent: Agent,
     envs: VecEnv<Box<dyn Environment>>,
-    eval_env: Box<dyn Environment>,
+    /// Evaluation, checkpoints and the end of the run.
+    end: RunEnd,
     state: TrainerState,
     /// Steps taken by each environment in its current episode.
     episode_steps: Vec<usize>,
@@ -119,9 +101,6 @@ struct Trainer {
     episode_success: Vec<bool>,
     /// CSV column per guidance candidate (Figure 5); empty for SAC.
     candidate_names: Vec<String>,
-    last_eval_result: Option<EvalResult>,
-    /// Env step of the newest checkpoint written by this process.
-    checkpointed_at: Option<u64>,
 }
 
 impl Trainer {
@@ -153,7 +132,7 @@ impl Trainer {
             run.rewind_metrics(state.env_steps)?;
         }
         let envs = VecEnv::new(envs, boundary_seed(config.run.seed, state.env_steps))?;
-        let eval_env = make_env(&config.env.task)?;
+        let end = RunEnd::new(&config, &run, make_env(&config.env.task)?, TRAINER_STATE);
         let candidate_names = candidate_columns(&agent);
         Ok(Self {
             episode_steps: vec![0; n],
@@ -163,11 +142,9 @@ impl Trainer {
             run,
             agent,
             envs,
-            eval_env,
+            end,
             state,
             candidate_names,
-            last_eval_result: None,
-            checkpointed_at: None,
         })
     }
 
@@ -202,7 +179,9 @@ impl Trainer {
             if cfg.run.eval_every > 0
                 && t / cfg.run.eval_every > (t - self.envs.len() as u64) / cfg.run.eval_every
             {
-                let r = self.evaluate(t, &mut eval_log)?;
+                let r =
+                    self.end
+                        .evaluate(&mut self.agent, &mut self.state.eval, t, &mut eval_log)?;
                 progress.set_message(format!("success {:.2}", r.success_rate));
                 // Stops at once (the evaluated actor is the one exported), so the final
                 // checkpoint may fall mid-episode, as one at the end of the budget may.
@@ -229,7 +208,8 @@ impl Trainer {
             }
             let at_boundary = self.episode_steps.iter().all(|&s| s == 0);
             if at_boundary && next_checkpoint.is_some_and(|c| t >= c) {
-                self.checkpoint()?;
+                // Crash-safe: a crash at any point leaves a pair `resume` can use.
+                self.end.checkpoint(&self.agent, &self.state)?;
                 next_checkpoint = next_multiple(t, cfg.run.checkpoint_every);
             }
             if stop.load(Ordering::SeqCst) && at_boundary {
@@ -240,41 +220,22 @@ impl Trainer {
         }
         progress.finish_and_clear();
 
-        let evaluated_now = self
-            .state
-            .eval
-            .last_eval
-            .is_some_and(|(t, _)| t == self.state.env_steps);
-        let final_eval = if interrupted || cfg.run.eval_episodes == 0 {
-            None
-        } else if evaluated_now {
-            self.last_eval_result
-        } else {
-            Some(self.evaluate(self.state.env_steps, &mut eval_log)?)
-        };
-        if self.checkpointed_at != Some(self.state.env_steps) {
-            self.checkpoint()?;
-        }
-        self.agent
-            .export_actor(&self.run.root().join("actor.safetensors"))
-            .context("cannot export the trained actor")?;
-        let wall = started.elapsed().as_secs_f64();
-        let summary = TrainSummary {
-            run_dir: self.run.root().to_owned(),
-            task: cfg.env.task.clone(),
-            algorithm: format!("{:?}", cfg.agent.algorithm).to_lowercase(),
-            env_steps: self.state.env_steps,
-            updates: self.agent.updates(),
+        let outcome = Outcome {
+            started,
+            start_steps,
             episodes: self.state.episodes,
-            wall_seconds: wall,
-            env_steps_per_sec: (self.state.env_steps - start_steps) as f64 / wall.max(1e-9),
-            first_success_step: self.state.eval.first_success_step,
-            best_success_rate: self.state.eval.best_success,
-            final_success_rate: final_eval.map(|r| r.success_rate),
-            final_mean_return: final_eval.map(|r| r.mean_return),
             interrupted,
             stopped_at_success,
+            // No second eval.csv row for a step, even one recorded before a resume.
+            evaluated_now: self
+                .state
+                .eval
+                .last_eval
+                .is_some_and(|(t, _)| t == self.state.env_steps),
         };
+        let summary = self
+            .end
+            .finish(&mut self.agent, &mut self.state, &mut eval_log, &outcome)?;
         self.run.write_summary(&summary)?;
         Ok(summary)
     }
@@ -331,36 +292,6 @@ impl Trainer {
                 self.state.update_credit -= 1.0;
             }
         }
-        Ok(())
-    }
-
-    fn evaluate(&mut self, t: u64, log: &mut CsvLog) -> Result<EvalResult> {
-        let (seed, episodes) = (self.config.run.seed, self.config.run.eval_episodes);
-        let r = self.state.eval.evaluate(
-            &mut self.agent,
-            &mut self.eval_env,
-            seed,
-            t,
-            episodes,
-            log,
-        )?;
-        self.last_eval_result = Some(r);
-        Ok(r)
-    }
-
-    /// Writes the agent's checkpoint and the trainer's counters, crash-safe (see
-    /// [`write_checkpoint`]): a crash at any point leaves a pair `resume` can use.
-    fn checkpoint(&mut self) -> Result<()> {
-        let (agent, replay) = (&self.agent, self.config.run.checkpoint_replay);
-        let path = write_checkpoint(
-            &self.run.checkpoints(),
-            LATEST,
-            TRAINER_STATE,
-            |p| Ok(agent.save_checkpoint(p, replay)?),
-            &self.state,
-        )?;
-        self.checkpointed_at = Some(self.state.env_steps);
-        tracing::info!(env_step = self.state.env_steps, path = %path.display(), "checkpoint");
         Ok(())
     }
 }

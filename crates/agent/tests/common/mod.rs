@@ -1,7 +1,5 @@
 //! Shared helpers for the agent's integration tests: small networks on PointReach.
 
-#![allow(dead_code)]
-
 use iob_agent::{Agent, ScriptedSource, SourcePolicy, Transition};
 use iob_config::{AgentConfig, Algorithm};
 use iob_env::{Environment, PointReach};

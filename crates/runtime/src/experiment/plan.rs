@@ -511,6 +511,34 @@ mod tests {
     }
 
     #[test]
+    fn a_stored_config_with_the_deprecated_ratio_key_is_not_a_changed_config() {
+        let dir = tempfile::tempdir().unwrap();
+        let suite = Suite::load(&write_suite(dir.path(), TWO_METHODS)).unwrap();
+        let run = suite.runs(&GridFilter::default()).unwrap().remove(0);
+        fs::create_dir_all(&run.dir).unwrap();
+        // As resolved configs were written before `distributed.samples_per_insert` went:
+        // the same ratio under both keys.
+        let text = run.config.to_toml();
+        assert!(!text.contains("samples_per_insert"), "{text}");
+        let old = text.replacen(
+            "[distributed]\n",
+            "[distributed]\nsamples_per_insert = 1.0\n",
+            1,
+        );
+        assert!(old.contains("samples_per_insert = 1.0") && old.contains("updates_per_step = 1.0"));
+        fs::write(run.dir.join("config.toml"), &old).unwrap();
+        assert_eq!(stored_config_difference(&run).unwrap(), None);
+        // Two ratios that disagree cannot be read as this run's config.
+        fs::write(
+            run.dir.join("config.toml"),
+            old.replace("samples_per_insert = 1.0", "samples_per_insert = 2.0"),
+        )
+        .unwrap();
+        let err = format!("{:#}", stored_config_difference(&run).unwrap_err());
+        assert!(err.contains("agent.updates_per_step"), "{err}");
+    }
+
+    #[test]
     fn first_difference_names_the_dotted_key() {
         let a = table("[agent]\nbeta = 30.0\n[run]\nseed = 1\n");
         let b = table("[agent]\nbeta = 10.0\n[run]\nseed = 1\n");

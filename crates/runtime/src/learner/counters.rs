@@ -10,6 +10,7 @@ use super::exactly_once::Delivered;
 use crate::metrics::EvalRecord;
 use crate::rate_limiter::RateLimiter;
 use crate::run_dir::read_checkpoint_state;
+use crate::run_end::Counters;
 
 /// The learner's counters, saved beside each checkpoint.
 pub const LEARNER_STATE: &str = "learner.json";
@@ -30,6 +31,12 @@ pub(super) struct LearnerCounters {
     pub(super) delivered: Delivered,
     #[serde(default)]
     pub(super) duplicates_dropped: u64,
+}
+
+impl Counters for LearnerCounters {
+    fn eval_record(&mut self) -> &mut EvalRecord {
+        &mut self.eval
+    }
 }
 
 /// The counters that belong to the agent checkpoint just loaded from `dir`.

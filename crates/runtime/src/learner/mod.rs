@@ -4,7 +4,8 @@
 //! * Transitions arrive as validated [`TransitionBatch`]es, over iceoryx2 shared memory or
 //!   gRPC (`distributed.transport`); registration and status always go over gRPC. A batch
 //!   enters replay whole or not at all.
-//! * The [`RateLimiter`] keeps updates per env step at `distributed.samples_per_insert`:
+//! * The [`RateLimiter`] keeps updates per env step at `agent.updates_per_step` (the ratio
+//!   `iob train` keeps):
 //!   the learner waits for data when ahead, and stops draining the transport when behind,
 //!   so that actors block through the transport's backpressure.
 //! * The [`WeightsBroadcaster`] publishes actor (and, for ε > 0, critic) weights every
@@ -33,7 +34,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
-use iob_agent::{Agent, EvalResult, Transition};
+use iob_agent::{Agent, Transition};
 use iob_config::RunConfig;
 use iob_env::Environment;
 use iob_proto::v1;
@@ -51,8 +52,8 @@ use self::registry::LearnerShared;
 use crate::envs::{make_env, make_sources};
 use crate::metrics::{EvalRecord, MetricsWindow, candidate_columns, crossed, progress_bar};
 use crate::rate_limiter::RateLimiter;
-use crate::run_dir::{CsvLog, RunDir, write_atomic, write_checkpoint};
-use crate::trainer::{LATEST, TrainSummary};
+use crate::run_dir::{CsvLog, RunDir, write_atomic};
+use crate::run_end::{LATEST, Outcome, RunEnd, TrainSummary};
 pub use crate::wiring::{QUEUED_BATCHES, data_path, iceoryx_config};
 
 /// File in the run folder holding the address the learner's gRPC service is bound to
@@ -89,7 +90,7 @@ pub struct LearnerSummary {
     #[serde(flatten)]
     pub run: TrainSummary,
     pub transport: String,
-    /// Updates per env step counted by the rate limiter (the target is `samples_per_insert`).
+    /// Updates per env step counted by the rate limiter (the target is `agent.updates_per_step`).
     pub updates_per_env_step: f64,
     pub actors_registered: usize,
     pub rejected_batches: BTreeMap<String, u64>,
@@ -134,7 +135,8 @@ struct Learner {
     config: RunConfig,
     run: RunDir,
     agent: Agent,
-    eval_env: Box<dyn Environment>,
+    /// Evaluation, checkpoints and the end of the run.
+    end: RunEnd,
     counters: LearnerCounters,
     shared: Arc<LearnerShared>,
     server: Option<GrpcLearnerServer>,
@@ -149,10 +151,6 @@ struct Learner {
     /// Newest weights version this process has broadcast (a restarted learner publishes
     /// its checkpoint's weights again).
     published: u64,
-    /// `(env step, updates)` of the newest checkpoint and evaluation of this process.
-    checkpointed_at: Option<(u64, u64)>,
-    evaluated_at: Option<(u64, u64)>,
-    last_eval_result: Option<EvalResult>,
 }
 
 impl Learner {
@@ -182,7 +180,7 @@ impl Learner {
             updates: 0,
             episodes: 0,
             weights_version: 0,
-            limiter: RateLimiter::new(d.samples_per_insert, d.rate_tolerance),
+            limiter: RateLimiter::for_run(&config),
             eval: EvalRecord::default(),
             delivered: Delivered::default(),
             duplicates_dropped: 0,
@@ -194,10 +192,7 @@ impl Learner {
                 .load_checkpoint(&path)
                 .with_context(|| format!("cannot resume from {}", path.display()))?;
             counters = read_counters(&run.checkpoints(), &agent)?;
-            counters.limiter = counters
-                .limiter
-                .clone()
-                .with_settings(d.samples_per_insert, d.rate_tolerance);
+            counters.limiter = counters.limiter.clone().with_settings_of(&config);
             resumed_from = Some(counters.env_steps);
             // Rows logged after the checkpoint would otherwise appear twice.
             run.rewind_metrics(counters.env_steps)?;
@@ -262,11 +257,12 @@ impl Learner {
             })?;
         write_atomic(&run.root().join(ADDR_FILE), local.to_string().as_bytes())?;
         let candidate_names = candidate_columns(&agent);
+        let end = RunEnd::new(&config, &run, eval_env, LEARNER_STATE);
         Ok(Self {
             config,
             run,
             agent,
-            eval_env,
+            end,
             counters,
             shared,
             server: Some(server),
@@ -280,9 +276,6 @@ impl Learner {
             resumed_from,
             ingest_only: options.ingest_only,
             published: 0,
-            checkpointed_at: None,
-            evaluated_at: None,
-            last_eval_result: None,
         })
     }
 
@@ -497,42 +490,26 @@ impl Learner {
         // Actors act on the newest weights until the very end.
         self.broadcast()?;
 
-        let t = self.counters.env_steps;
         // The final evaluation and checkpoint come after the owed updates.
-        let now = (t, self.agent.updates());
-        let final_eval = if interrupted || cfg.run.eval_episodes == 0 {
-            None
-        } else if self.evaluated_at == Some(now) {
-            self.last_eval_result
-        } else {
-            Some(self.evaluate(t, &mut logs.eval)?)
+        let outcome = Outcome {
+            started,
+            start_steps,
+            episodes: self.counters.episodes,
+            interrupted,
+            // `run.stop_at_success` is honoured by `iob train` only.
+            stopped_at_success: false,
+            evaluated_now: self.end.evaluated_at()
+                == Some((self.counters.env_steps, self.agent.updates())),
         };
-        if self.checkpointed_at != Some(now) {
-            self.checkpoint()?;
-        }
-        self.agent
-            .export_actor(&self.run.root().join("actor.safetensors"))
-            .context("cannot export the trained actor")?;
-        self.publish_status(rates.tick(t, self.agent.updates()));
-        let wall = started.elapsed().as_secs_f64();
+        let run = self.end.finish(
+            &mut self.agent,
+            &mut self.counters,
+            &mut logs.eval,
+            &outcome,
+        )?;
+        self.publish_status(rates.tick(run.env_steps, self.agent.updates()));
         let summary = LearnerSummary {
-            run: TrainSummary {
-                run_dir: self.run.root().to_owned(),
-                task: cfg.env.task.clone(),
-                algorithm: format!("{:?}", cfg.agent.algorithm).to_lowercase(),
-                env_steps: t,
-                updates: self.agent.updates(),
-                episodes: self.counters.episodes,
-                wall_seconds: wall,
-                env_steps_per_sec: (t - start_steps) as f64 / wall.max(1e-9),
-                first_success_step: self.counters.eval.first_success_step,
-                best_success_rate: self.counters.eval.best_success,
-                final_success_rate: final_eval.map(|r| r.success_rate),
-                final_mean_return: final_eval.map(|r| r.mean_return),
-                interrupted,
-                // `run.stop_at_success` is honoured by `iob train` only.
-                stopped_at_success: false,
-            },
+            run,
             transport: format!("{:?}", cfg.distributed.transport).to_lowercase(),
             updates_per_env_step: self.counters.limiter.ratio(),
             actors_registered: self.shared.actors().len(),
@@ -603,7 +580,9 @@ impl Learner {
         // At the end of the run the final evaluation and checkpoint follow the owed updates.
         let last = t >= cfg.total_env_steps;
         if crossed(before, t, eval_every) && !last {
-            let r = self.evaluate(t, &mut logs.eval)?;
+            let r =
+                self.end
+                    .evaluate(&mut self.agent, &mut self.counters.eval, t, &mut logs.eval)?;
             logs.progress
                 .set_message(format!("success {:.2}", r.success_rate));
         }
@@ -613,36 +592,11 @@ impl Learner {
         Ok(())
     }
 
-    fn evaluate(&mut self, t: u64, log: &mut CsvLog) -> Result<EvalResult> {
-        let (seed, episodes) = (self.config.run.seed, self.config.run.eval_episodes);
-        let r = self.counters.eval.evaluate(
-            &mut self.agent,
-            &mut self.eval_env,
-            seed,
-            t,
-            episodes,
-            log,
-        )?;
-        self.last_eval_result = Some(r);
-        self.evaluated_at = Some((t, self.agent.updates()));
-        Ok(r)
-    }
-
     /// Writes the agent's checkpoint and the learner's counters, crash-safe (see
-    /// [`write_checkpoint`]): a learner killed at any point (`iob launch` then resumes it)
+    /// [`RunEnd::checkpoint`]): a learner killed at any point (`iob launch` then resumes it)
     /// leaves a pair that `--resume` can use.
     fn checkpoint(&mut self) -> Result<()> {
         self.counters.updates = self.agent.updates();
-        let (agent, replay) = (&self.agent, self.config.run.checkpoint_replay);
-        let path = write_checkpoint(
-            &self.run.checkpoints(),
-            LATEST,
-            LEARNER_STATE,
-            |p| Ok(agent.save_checkpoint(p, replay)?),
-            &self.counters,
-        )?;
-        self.checkpointed_at = Some((self.counters.env_steps, self.counters.updates));
-        tracing::info!(env_step = self.counters.env_steps, updates = self.counters.updates, path = %path.display(), "checkpoint");
-        Ok(())
+        self.end.checkpoint(&self.agent, &self.counters)
     }
 }
