@@ -4,9 +4,17 @@
 use std::path::Path;
 use std::process::Command;
 
-/// `iob-metaworld` is left out: its `policies`, `sawyer_xyz_env` and `tasks` modules still
-/// import each other (the environment's tests drive it with the scripted policies).
-const CRATES: &[&str] = &["agent", "config", "env", "report", "runtime", "transport"];
+/// The crates under `crates/` that have modules, by folder name: all but `proto` (one file of
+/// generated code) and `cli` (the binary's sources, not a crate with a `lib.rs`).
+const CRATES: &[&str] = &[
+    "agent",
+    "config",
+    "env",
+    "metaworld",
+    "report",
+    "runtime",
+    "transport",
+];
 
 #[test]
 fn no_crate_has_an_import_circle() {

@@ -15,7 +15,8 @@
 //!   `tcp_center`, `touching_object`, `gripper_caging_reward`, ...).
 //! * [`reward_utils`] ports `metaworld/utils/reward_utils.py`; [`tasks`] holds the tasks and
 //!   their registry ([`make`], [`task_names`]); [`cli`] implements `iob env ...`;
-//!   [`policies`] holds the scripted policies.
+//!   [`policies`] holds the scripted policies; [`spaces`] the observation and action lengths
+//!   ([`OBS_DIM`], [`ACTION_DIM`]) that the environment and the policies share.
 //!
 //! Assets are read from the installed Python package: `$IOB_METAWORLD_DIR/assets/...`
 //! (the variable at run time, else its value at build time; `make setup` sets it).
@@ -47,11 +48,13 @@ pub mod policies;
 pub mod reward_utils;
 pub mod rotation;
 pub mod sawyer_xyz_env;
+pub mod spaces;
 pub mod tasks;
 
 pub use error::MetaWorldError;
 pub use sawyer_xyz_env::{
-    ACTION_DIM, CagingDensity, CagingParams, FRAME_SKIP, Info, MAX_PATH_LENGTH, ModelNames,
-    OBS_DIM, SawyerBase, SawyerXyzEnv, StepInfo, Task, TaskSpec,
+    CagingDensity, CagingParams, FRAME_SKIP, Info, MAX_PATH_LENGTH, ModelNames, SawyerBase,
+    SawyerXyzEnv, StepInfo, Task, TaskSpec,
 };
+pub use spaces::{ACTION_DIM, OBS_DIM};
 pub use tasks::{make, task_names};

@@ -29,7 +29,7 @@ mod push_wall;
 mod reach;
 mod shelf_place;
 
-use crate::{ACTION_DIM, OBS_DIM};
+use crate::spaces::{ACTION_DIM, OBS_DIM};
 
 /// A Meta-World scripted policy: a pure function of the observation.
 pub trait ScriptedPolicy: Send + Sync {

@@ -16,6 +16,8 @@ pub mod push;
 pub mod push_back;
 pub mod push_wall;
 pub mod reach;
+#[cfg(test)]
+mod sawyer_xyz_env_tests;
 pub mod shelf_place;
 
 /// A registered task: its constants and how to build it from its model.
