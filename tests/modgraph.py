@@ -14,7 +14,9 @@ import os
 import re
 import sys
 
-SRC = sys.argv[1] if len(sys.argv) > 1 else sys.exit("usage: modgraph.py SRC_DIR")
+if len(sys.argv) != 2 or sys.argv[1] in ("-h", "--help"):
+    sys.exit("usage: modgraph.py SRC_DIR  (e.g. crates/agent/src): prints the module graph and its cycles")
+SRC = sys.argv[1]
 
 
 def strip_comments(text):
@@ -146,7 +148,7 @@ def main():
     mods = modules()
     reexports = root_reexports()
     graph = {m: deps_of(m, t, mods, reexports) for m, t in mods.items()}
-    print("module dependency graph (crates/agent/src, tests included):")
+    print(f"module dependency graph ({SRC}, tests included):")
     for m in sorted(graph):
         print(f"  {m:10} -> {', '.join(sorted(graph[m])) or '(leaf)'}")
     sccs = cycles(graph)
