@@ -15,7 +15,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .build_server(true)
         .build_client(true)
         // Weights are broadcast to every actor: `Bytes` makes each copy a refcount bump.
-        .bytes(".iob.v1.Weights.blob")
+        .bytes(".iob.v1.Weights.snapshot")
         .compile_fds(descriptors)?;
     Ok(())
 }

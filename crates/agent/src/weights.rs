@@ -1,11 +1,8 @@
-//! Weights as a flat, versioned blob, which the distributed runtime broadcasts from the
-//! learner to actor processes (Behavior-π needs the target policy, and for ε > 0 the
-//! critics and α).
-//!
-//! Byte layout (little endian): `b"IOBW"`, format `u32`, header length `u32`, a JSON header
-//! `{version, entries: [{name, shape}]}`, then every entry's f32 values in header order.
+//! Weights as named shapes over one flat f32 buffer, which the distributed runtime
+//! broadcasts from the learner to actor processes (Behavior-π needs the target policy,
+//! and for ε > 0 the critics and α). Their wire encoding is `iob_transport::weights`
+//! (the runtime moves these fields into and out of `iob_transport::WeightsBlob`).
 
-use serde::{Deserialize, Serialize};
 use tch::Tensor;
 
 use crate::ensemble::Ensemble;
@@ -13,10 +10,7 @@ use crate::error::{AgentError, Result};
 use crate::host::to_vec;
 use crate::nets::Actor;
 
-const MAGIC: &[u8; 4] = b"IOBW";
-const FORMAT: u32 = 1;
-
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct Entry {
     pub name: String,
     pub shape: Vec<i64>,
@@ -28,12 +22,6 @@ pub struct Weights {
     pub version: u64,
     pub layout: Vec<Entry>,
     pub data: Vec<f32>,
-}
-
-#[derive(Serialize, Deserialize)]
-struct Header {
-    version: u64,
-    entries: Vec<Entry>,
 }
 
 impl Weights {
@@ -50,66 +38,6 @@ impl Weights {
         Ok(Self {
             version,
             layout,
-            data,
-        })
-    }
-
-    pub fn to_bytes(&self) -> Vec<u8> {
-        let header = serde_json::to_vec(&Header {
-            version: self.version,
-            entries: self.layout.clone(),
-        })
-        .expect("a weights header always serialises");
-        let mut out = Vec::with_capacity(12 + header.len() + 4 * self.data.len());
-        out.extend_from_slice(MAGIC);
-        out.extend_from_slice(&FORMAT.to_le_bytes());
-        out.extend_from_slice(&(header.len() as u32).to_le_bytes());
-        out.extend_from_slice(&header);
-        for v in &self.data {
-            out.extend_from_slice(&v.to_le_bytes());
-        }
-        out
-    }
-
-    pub fn from_bytes(bytes: &[u8]) -> Result<Self> {
-        let bad = |m: String| AgentError::Weights(m);
-        if bytes.len() < 12 || &bytes[..4] != MAGIC {
-            return Err(bad(
-                "does not start with the IOBW magic (not an iob weights blob)".into(),
-            ));
-        }
-        let format = u32::from_le_bytes(bytes[4..8].try_into().expect("4 bytes"));
-        if format != FORMAT {
-            return Err(bad(format!(
-                "format {format}, this build reads format {FORMAT}"
-            )));
-        }
-        let header_len = u32::from_le_bytes(bytes[8..12].try_into().expect("4 bytes")) as usize;
-        let body = bytes
-            .get(12..12 + header_len)
-            .ok_or_else(|| bad("truncated header".into()))?;
-        let header: Header =
-            serde_json::from_slice(body).map_err(|e| bad(format!("bad header: {e}")))?;
-        let numel: usize = header
-            .entries
-            .iter()
-            .map(|e| e.shape.iter().product::<i64>().max(0) as usize)
-            .sum();
-        let values = &bytes[12 + header_len..];
-        if values.len() != 4 * numel {
-            return Err(bad(format!(
-                "holds {} bytes of values, its header describes {}",
-                values.len(),
-                4 * numel
-            )));
-        }
-        let data = values
-            .chunks_exact(4)
-            .map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes")))
-            .collect();
-        Ok(Self {
-            version: header.version,
-            layout: header.entries,
             data,
         })
     }

@@ -3,7 +3,7 @@
 mod common;
 
 use common::{agent, fill, small_cfg};
-use iob_agent::{ActorSource, Agent, BehaviorPolicy, Mode, SourcePolicy, UpdateMetrics, Weights};
+use iob_agent::{ActorSource, Agent, BehaviorPolicy, Mode, SourcePolicy, UpdateMetrics};
 use iob_config::Algorithm;
 use iob_env::{Environment, PointReach};
 use rand::{Rng, SeedableRng};
@@ -43,7 +43,7 @@ fn behavior_uses_the_guidance_at_rate_epsilon() {
     );
 
     // The standalone Behavior-π of an actor process, from broadcast weights, does the same.
-    let weights = Weights::from_bytes(&a.weights().unwrap().to_bytes()).unwrap();
+    let weights = a.weights().unwrap();
     let mut actor =
         BehaviorPolicy::new(&cfg, 4, 2, vec![common::oracle_source()], Device::Cpu, 9).unwrap();
     actor.load_weights(&weights).unwrap();
@@ -263,26 +263,16 @@ fn mismatched_or_corrupt_checkpoints_are_refused_with_the_reason() {
 }
 
 #[test]
-fn weight_blobs_round_trip_and_refuse_other_shapes() {
+fn weights_carry_the_critics_and_refuse_other_shapes() {
+    // Their wire encoding is tested in iob-transport (`weights`).
     let cfg = small_cfg(Algorithm::Iob);
     let mut a = agent(&cfg, 4);
     fill(&mut a, 300, 4);
     let w = a.weights().unwrap();
-    let bytes = w.to_bytes();
-    assert_eq!(Weights::from_bytes(&bytes).unwrap(), w);
     assert!(
         w.get("critic.first.w_state").is_some(),
         "IOB actors need the critics"
     );
-    let mut bad = bytes.clone();
-    bad[0] = b'X';
-    assert!(
-        Weights::from_bytes(&bad)
-            .unwrap_err()
-            .to_string()
-            .contains("magic")
-    );
-    assert!(Weights::from_bytes(&bytes[..bytes.len() - 4]).is_err());
 
     let mut small = cfg.clone();
     small.actor_hidden = vec![16];

@@ -7,7 +7,7 @@
 
 /// Version of the wire format; actors and learner must agree on it. Bump on any
 /// incompatible change of `proto/iob.proto` or of the iceoryx2 payload layout.
-pub const PROTOCOL_VERSION: u32 = 1;
+pub const PROTOCOL_VERSION: u32 = 2;
 
 /// Package `iob.v1`.
 #[allow(clippy::all, missing_docs)]

@@ -23,6 +23,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
+use iob_agent::weights::Entry;
 use iob_agent::{Act, BehaviorPolicy, Mode, Weights};
 use iob_config::{RunConfig, Transport};
 use iob_env::{Environment, VecEnv, VecStep};
@@ -498,12 +499,17 @@ impl Actor {
             }
         };
         if let Some(blob) = blob {
-            let layout = serde_json::from_str(&blob.layout).with_context(|| {
-                format!("weights version {} have an unreadable layout", blob.version)
-            })?;
+            // The transport decoded and checked the snapshot; this only moves its fields.
             let weights = Weights {
                 version: blob.version,
-                layout,
+                layout: blob
+                    .layout
+                    .into_iter()
+                    .map(|e| Entry {
+                        name: e.name,
+                        shape: e.shape,
+                    })
+                    .collect(),
                 data: blob.data,
             };
             self.policy.load_weights(&weights).with_context(|| {

@@ -4,9 +4,9 @@
 //! - `iob/<run>/transitions`: payload `[f32]` with a `#[repr(C)]` [`TransitionHeader`];
 //!   many actor publishers, one learner subscriber, no overflow: a full learner
 //!   buffer makes the publisher wait (up to a timeout, then fail), never drop.
-//! - `iob/<run>/weights`: payload `[u8]` (layout JSON, then little-endian f32s) with a
-//!   [`WeightsHeader`]; one learner publisher, safe overflow and a history of one, so
-//!   every actor, late ones included, sees only the newest version.
+//! - `iob/<run>/weights`: payload `[u8]`, the [`WeightsBlob::encode`] snapshot (the bytes
+//!   gRPC carries too), with a [`WeightsHeader`]; one learner publisher, safe overflow and
+//!   a history of one, so every actor, late ones included, sees only the newest version.
 //!
 //! Everything uses `ipc_threadsafe` services so the endpoints are `Send` and can be
 //! handed to whatever thread runs the actor or learner loop. Nodes are created with
@@ -22,7 +22,6 @@ use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
 
 use crate::batch::{ActorRegistry, EpisodeStats, RejectCounters, RejectReason, admit};
-use crate::weights::floats_from_le_bytes;
 use crate::{
     Shape, TransitionBatch, TransitionReceiver, TransitionSender, TransportError, WeightsBlob,
     WeightsPublisher, WeightsReceiver,
@@ -117,17 +116,16 @@ impl Default for TransitionHeader {
     }
 }
 
-/// Fixed part of a weights sample; the `[u8]` payload is `layout_len` bytes of
-/// layout followed by `data_len` little-endian f32s.
+/// Fixed part of a weights sample; the `[u8]` payload is one [`WeightsBlob::encode`]
+/// snapshot.
 #[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
 #[repr(C)]
 #[type_name("iob::WeightsHeader")]
 pub struct WeightsHeader {
     /// Random per publisher: a restarted learner may count versions from 1 again.
     pub session: u64,
+    /// The snapshot's version, so that stale samples are skipped without decoding.
     pub version: u64,
-    pub layout_len: u64,
-    pub data_len: u64,
 }
 
 fn create_node(role: &str, service: &str) -> Result<Node<Ipc>, TransportError> {
@@ -669,8 +667,9 @@ impl IceoryxWeightsPublisher {
 
 impl WeightsPublisher for IceoryxWeightsPublisher {
     fn publish(&mut self, blob: &WeightsBlob) -> Result<(), TransportError> {
-        let layout = blob.layout.as_bytes();
-        let len = layout.len() + 4 * blob.data.len();
+        // Encoded straight into the loaned sample: no intermediate buffer.
+        let encoder = blob.encoder()?;
+        let len = encoder.size();
         if self.publisher.is_none() {
             let publisher = self
                 .service
@@ -690,14 +689,8 @@ impl WeightsPublisher for IceoryxWeightsPublisher {
         *sample.user_header_mut() = WeightsHeader {
             session: self.session,
             version: blob.version,
-            layout_len: layout.len() as u64,
-            data_len: blob.data.len() as u64,
         };
-        let out = sample.payload_mut();
-        out[..layout.len()].copy_from_slice(layout);
-        for (dst, v) in out[layout.len()..].chunks_exact_mut(4).zip(&blob.data) {
-            dst.copy_from_slice(&v.to_le_bytes());
-        }
+        encoder.write(sample.payload_mut());
         sample
             .send()
             .map_err(|e| TransportError::iceoryx(&self.name, format!("send: {e:?}")))?;
@@ -769,36 +762,21 @@ impl WeightsReceiver for IceoryxWeightsReceiver {
             if h.session == self.last_session && h.version <= self.last_version {
                 continue;
             }
-            let payload = sample.payload();
-            let layout_len = h.layout_len as usize;
-            let expected = layout_len + 4 * h.data_len as usize;
-            if payload.len() != expected {
+            let blob = WeightsBlob::decode(sample.payload()).map_err(|e| match e {
+                TransportError::Corrupt(m) => {
+                    TransportError::Corrupt(format!("{}: {m}", self.name))
+                }
+                e => e,
+            })?;
+            if blob.version != h.version {
                 return Err(TransportError::Corrupt(format!(
-                    "{}: weights version {} has {} bytes, header says {expected}",
-                    self.name,
-                    h.version,
-                    payload.len()
+                    "{}: the sample header says weights version {}, its snapshot {}",
+                    self.name, h.version, blob.version
                 )));
             }
-            let layout = String::from_utf8(payload[..layout_len].to_vec()).map_err(|_| {
-                TransportError::Corrupt(format!(
-                    "{}: weights version {} layout is not UTF-8",
-                    self.name, h.version
-                ))
-            })?;
-            let data = floats_from_le_bytes(&payload[layout_len..]).ok_or_else(|| {
-                TransportError::Corrupt(format!(
-                    "{}: weights version {} data misaligned",
-                    self.name, h.version
-                ))
-            })?;
             self.last_session = h.session;
             self.last_version = h.version;
-            newest = Some(WeightsBlob {
-                version: h.version,
-                data,
-                layout,
-            });
+            newest = Some(blob);
         }
         Ok(newest)
     }

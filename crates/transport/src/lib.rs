@@ -26,7 +26,7 @@ pub use batch::{
 };
 pub use error::TransportError;
 pub use iob_proto::PROTOCOL_VERSION;
-pub use weights::WeightsBlob;
+pub use weights::{LayoutEntry, WeightsBlob};
 
 /// Actor side: ships batches to the learner.
 pub trait TransitionSender: Send {

@@ -15,8 +15,8 @@ use iob_transport::grpc::{
     GrpcServerConfig, LearnerControl, LearnerEndpoints, ServerTls, StreamKind, fetch_status,
 };
 use iob_transport::{
-    ActorRegistry, RejectKind, Shape, TransitionReceiver, TransitionSender, TransportError,
-    WeightsBlob, WeightsPublisher, WeightsReceiver,
+    ActorRegistry, LayoutEntry, RejectKind, Shape, TransitionReceiver, TransitionSender,
+    TransportError, WeightsBlob, WeightsPublisher, WeightsReceiver,
 };
 
 const SHAPE: Shape = Shape {
@@ -119,8 +119,11 @@ fn actor(id: &str) -> ActorInfo {
 fn weights(version: u64) -> WeightsBlob {
     WeightsBlob {
         version,
+        layout: vec![LayoutEntry {
+            name: format!("w{version}"),
+            shape: vec![1, 257],
+        }],
         data: (0..257).map(|i| i as f32 * 0.25 - version as f32).collect(),
-        layout: format!(r#"{{"v":{version}}}"#),
     }
 }
 

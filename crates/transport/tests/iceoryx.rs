@@ -12,8 +12,9 @@ use iob_transport::iceoryx::{
     IceoryxWeightsReceiver,
 };
 use iob_transport::{
-    ActorRegistry, RejectCounters, RejectKind, RejectReason, Shape, TransitionReceiver,
-    TransitionSender, TransportError, WeightsBlob, WeightsPublisher, WeightsReceiver,
+    ActorRegistry, LayoutEntry, RejectCounters, RejectKind, RejectReason, Shape,
+    TransitionReceiver, TransitionSender, TransportError, WeightsBlob, WeightsPublisher,
+    WeightsReceiver,
 };
 
 const SHAPE: Shape = Shape {
@@ -180,8 +181,17 @@ fn send_without_a_learner_times_out_with_the_service_name() {
 fn blob(version: u64, len: usize) -> WeightsBlob {
     WeightsBlob {
         version,
+        layout: vec![
+            LayoutEntry {
+                name: "w".into(),
+                shape: vec![len as i64 - 1],
+            },
+            LayoutEntry {
+                name: "log_alpha".into(),
+                shape: vec![1],
+            },
+        ],
         data: (0..len).map(|i| i as f32 * 0.5 + version as f32).collect(),
-        layout: format!(r#"{{"version":{version},"len":{len}}}"#),
     }
 }
 

@@ -13,7 +13,7 @@ use iob_transport::grpc::{
 };
 use iob_transport::iceoryx::{IceoryxConfig, IceoryxTransitionSender};
 use iob_transport::select::{DataPath, actor_channels, learner_channels};
-use iob_transport::{ActorRegistry, Shape, TransitionSender, WeightsBlob};
+use iob_transport::{ActorRegistry, LayoutEntry, Shape, TransitionSender, WeightsBlob};
 
 const SHAPE: Shape = Shape {
     obs_dim: 4,
@@ -91,8 +91,11 @@ fn iceoryx_data_path_with_grpc_registration_and_status() {
 
     let blob = WeightsBlob {
         version: 1,
+        layout: vec![LayoutEntry {
+            name: "w".into(),
+            shape: vec![2, 5],
+        }],
         data: vec![0.5; 10],
-        layout: "{}".into(),
     };
     learner.weights.publish(&blob).unwrap();
     let deadline = Instant::now() + Duration::from_secs(5);

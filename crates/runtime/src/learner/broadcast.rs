@@ -2,7 +2,7 @@
 
 use anyhow::{Context, Result};
 use iob_agent::Weights;
-use iob_transport::{WeightsBlob, WeightsPublisher};
+use iob_transport::{LayoutEntry, WeightsBlob, WeightsPublisher};
 
 /// The weights broadcaster (Reverb's "variable source"): the newest weights to every
 /// actor, over the run's transport.
@@ -15,9 +15,15 @@ impl WeightsBroadcaster {
     pub(super) fn publish(&mut self, weights: &Weights, version: u64) -> Result<()> {
         let blob = WeightsBlob {
             version,
+            layout: weights
+                .layout
+                .iter()
+                .map(|e| LayoutEntry {
+                    name: e.name.clone(),
+                    shape: e.shape.clone(),
+                })
+                .collect(),
             data: weights.data.clone(),
-            layout: serde_json::to_string(&weights.layout)
-                .context("cannot serialise the weights layout")?,
         };
         self.publisher
             .publish(&blob)

@@ -637,10 +637,10 @@ async fn follow_weights(shared: Arc<Shared>, newest: Arc<Mutex<Option<WeightsBlo
                     match stream.message().await {
                         Ok(Some(w)) => {
                             backoff.reset();
-                            if w.version <= have {
-                                continue;
-                            }
-                            match WeightsBlob::from_proto(&w) {
+                            match WeightsBlob::decode(&w.snapshot) {
+                                // The server sends only versions above `have_version`;
+                                // anything else is skipped all the same.
+                                Ok(blob) if blob.version <= have => {}
                                 Ok(blob) => {
                                     have = blob.version;
                                     *newest.lock().unwrap_or_else(|p| p.into_inner()) = Some(blob);

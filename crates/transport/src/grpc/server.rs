@@ -87,7 +87,14 @@ impl GrpcServerConfig {
     }
 }
 
-type WeightsSlot = Option<Arc<v1::Weights>>;
+/// The newest published weights: the message every stream sends, and its version
+/// (kept beside it so that streams skip stale versions without decoding the snapshot).
+struct Published {
+    version: u64,
+    message: v1::Weights,
+}
+
+type WeightsSlot = Option<Arc<Published>>;
 
 struct Service {
     control: Arc<dyn LearnerControl>,
@@ -264,7 +271,7 @@ impl Learner for Service {
                 }
                 have = w.version;
                 // Cloning `Bytes` shares the buffer: one encoding for all actors.
-                if tx.send(Ok((*w).clone())).await.is_err() {
+                if tx.send(Ok(w.message.clone())).await.is_err() {
                     break;
                 }
                 control.on_weights_sent(&req.actor_id, have);
@@ -562,7 +569,13 @@ impl WeightsPublisher for GrpcWeightsPublisher {
             )));
         }
         // Encoded once here; each stream only clones the `Bytes` handle.
-        self.weights.send_replace(Some(Arc::new(blob.to_proto())));
+        let message = v1::Weights {
+            snapshot: blob.encode()?.into(),
+        };
+        self.weights.send_replace(Some(Arc::new(Published {
+            version: blob.version,
+            message,
+        })));
         Ok(())
     }
 }
