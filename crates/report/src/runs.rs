@@ -12,6 +12,7 @@ use anyhow::{Context, Result, bail};
 pub struct Evaluation {
     pub env_step: u64,
     pub success_rate: f64,
+    pub mean_return: f64,
 }
 
 /// The fraction of states guided by each candidate, per `updates.csv` row (Figure 5).
@@ -112,12 +113,14 @@ pub fn read_run(dir: &Path) -> Result<Run> {
         let table = read_csv(&eval_path)?;
         let step = table.column(&eval_path, "env_step")?;
         let success = table.column(&eval_path, "success_rate")?;
+        let mean_return = table.column(&eval_path, "mean_return")?;
         table
             .rows
             .iter()
             .map(|r| Evaluation {
                 env_step: r[step] as u64,
                 success_rate: r[success],
+                mean_return: r[mean_return],
             })
             .collect()
     } else {

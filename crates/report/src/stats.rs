@@ -20,9 +20,25 @@ pub const COVERAGE: f64 = 0.90;
 /// environments stepping together can overshoot it by a few steps. `None` without any
 /// evaluation in the budget.
 pub fn auc(evaluations: &[Evaluation], budget: u64) -> Option<f64> {
+    mean_over_budget(evaluations, budget, |e| e.success_rate)
+}
+
+/// The mean evaluation return over the same evaluations as [`auc`]. Beside the AUC it
+/// tells whether the successes are the ones the reward pays for: on hammer-v3 a policy can
+/// knock the nail in without the grip the reward asks for, and then succeeds at the return
+/// of a failing one (docs/transfer.md).
+pub fn mean_return(evaluations: &[Evaluation], budget: u64) -> Option<f64> {
+    mean_over_budget(evaluations, budget, |e| e.mean_return)
+}
+
+fn mean_over_budget(
+    evaluations: &[Evaluation],
+    budget: u64,
+    value: impl Fn(&Evaluation) -> f64,
+) -> Option<f64> {
     let mut in_budget = Vec::new();
     for e in evaluations.iter().filter(|e| e.env_step > 0) {
-        in_budget.push(e.success_rate);
+        in_budget.push(value(e));
         if e.env_step >= budget {
             break;
         }
@@ -129,6 +145,7 @@ mod tests {
             .map(|&(env_step, success_rate)| Evaluation {
                 env_step,
                 success_rate,
+                mean_return: 100.0 * success_rate,
             })
             .collect()
     }
@@ -152,6 +169,14 @@ mod tests {
         let c = curve(&[(200, 0.0), (402, 1.0), (600, 0.0)]);
         assert_eq!(auc(&c, 400), Some(0.5));
         assert_eq!(auc(&curve(&[(0, 1.0)]), 400), None);
+    }
+
+    #[test]
+    fn mean_return_averages_the_same_evaluations_as_the_auc() {
+        // `curve` sets each return to 100 × the success rate.
+        let c = curve(&[(0, 1.0), (100, 0.0), (200, 0.5), (402, 1.0), (500, 1.0)]);
+        assert_eq!(mean_return(&c, 400), Some(50.0));
+        assert_eq!(mean_return(&c[..1], 400), None);
     }
 
     #[test]

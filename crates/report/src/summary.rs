@@ -10,7 +10,7 @@ use serde::Serialize;
 use crate::runs::{LeftOut, Run};
 use crate::stats::{
     BOOTSTRAP_SEED, COVERAGE, RESAMPLES, auc, bootstrap_forward_transfer, forward_transfer, mean,
-    percentile_interval,
+    mean_return, percentile_interval,
 };
 
 /// Finished runs grouped by task, then method.
@@ -21,6 +21,8 @@ pub type Groups = BTreeMap<String, BTreeMap<String, Vec<Run>>>;
 pub struct Cell {
     /// Mean over seeds of the runs' AUCs.
     pub auc: f64,
+    /// Mean over seeds of the runs' mean evaluation returns (over the same evaluations).
+    pub mean_return: f64,
     /// `None` for the reference method, without a reference on the task, or when the
     /// reference's AUC is 1.
     pub ft: Option<f64>,
@@ -60,8 +62,13 @@ impl Summary {
                 let Some(auc) = mean(&method_aucs) else {
                     continue;
                 };
+                let returns: Vec<f64> = runs
+                    .iter()
+                    .filter_map(|r| mean_return(&r.evaluations, r.total_env_steps))
+                    .collect();
                 let mut cell = Cell {
                     auc,
+                    mean_return: mean(&returns).expect("a run with an AUC has a return"),
                     ft: None,
                     ft_ci: None,
                     seeds: method_aucs.len(),
@@ -219,6 +226,26 @@ impl Summary {
         }
         md.push('\n');
 
+        let _ = writeln!(
+            md,
+            "## Mean evaluation return (mean over seeds)\n\nOver the same evaluations as \
+             the AUC: successes at the return of failing runs are ones the reward does not \
+             pay for.\n"
+        );
+        table_header(&mut md, "Task", &all_methods);
+        for (task, cells) in &self.tasks {
+            let row: Vec<String> = all_methods
+                .iter()
+                .map(|m| {
+                    cells
+                        .get(*m)
+                        .map_or("–".to_owned(), |c| format!("{:.0}", c.mean_return))
+                })
+                .collect();
+            table_row(&mut md, task, &row);
+        }
+        md.push('\n');
+
         let _ = writeln!(md, "## Runs left out\n");
         if self.left_out.is_empty() {
             let _ = writeln!(md, "None.");
@@ -259,10 +286,12 @@ mod tests {
                 Evaluation {
                     env_step: 100,
                     success_rate: auc,
+                    mean_return: 10.0 * auc,
                 },
                 Evaluation {
                     env_step: 200,
                     success_rate: auc,
+                    mean_return: 30.0 * auc,
                 },
             ],
             guidance: None,
@@ -299,6 +328,8 @@ mod tests {
         let a = &s.tasks["a"];
         assert_eq!((a["sac"].auc, a["sac"].ft, a["sac"].seeds), (0.5, None, 2));
         assert_eq!((a["iob"].auc, a["iob"].ft), (0.75, Some(0.5)));
+        // Returns 10·auc and 30·auc per run: a mean of 20·auc, averaged over the seeds.
+        assert_eq!((a["sac"].mean_return, a["iob"].mean_return), (10.0, 15.0));
         // Reference AUCs 0.4 and 0.6: the extreme replicates give FT 7/12 and 3/8.
         let [lo, hi] = a["iob"].ft_ci.unwrap();
         assert!(
