@@ -4,10 +4,10 @@
 //! final checkpoint, `actor.safetensors`) and returns the [`TrainSummary`] for
 //! `summary.json`.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail};
 use iob_agent::{Agent, EvalResult};
 use iob_config::RunConfig;
 use iob_env::Environment;
@@ -18,6 +18,35 @@ use crate::run_dir::{CsvLog, RunDir, write_checkpoint};
 
 /// Name of the newest full checkpoint inside `<run>/checkpoints/`.
 pub const LATEST: &str = "latest.safetensors";
+
+/// A run folder that can be continued: its resolved config and its latest checkpoint.
+pub struct Resumable {
+    pub run: RunDir,
+    pub config: RunConfig,
+    pub checkpoint: PathBuf,
+}
+
+impl Resumable {
+    /// Opens `run_dir` for resume by either role; fails, naming the missing file, when it
+    /// is not a run folder or has no checkpoint yet.
+    pub fn open(run_dir: &Path) -> Result<Self> {
+        let run = RunDir::open(run_dir)?;
+        let config = RunConfig::load(run.root().join("config.toml"))?;
+        let checkpoint = run.checkpoints().join(LATEST);
+        if !checkpoint.is_file() {
+            bail!(
+                "{} has no checkpoint to resume from ({} is missing)",
+                run_dir.display(),
+                checkpoint.display()
+            );
+        }
+        Ok(Self {
+            run,
+            config,
+            checkpoint,
+        })
+    }
+}
 
 /// The summary written to `summary.json` and returned to the caller.
 #[derive(Debug, Clone, Serialize, Deserialize)]

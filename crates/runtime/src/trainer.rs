@@ -11,7 +11,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use iob_agent::{Agent, Mode, Transition};
 use iob_config::RunConfig;
 use iob_env::{Environment, VecEnv};
@@ -22,6 +22,7 @@ use crate::metrics::{
     EvalRecord, MetricsWindow, boundary_seed, candidate_columns, next_multiple, progress_bar,
 };
 use crate::run_dir::{CsvLog, RunDir, read_checkpoint_state};
+use crate::run_end::Resumable;
 use crate::run_end::{Counters, Outcome, RunEnd};
 pub use crate::run_end::{LATEST, TrainSummary};
 /// The trainer's own counters, saved beside each checkpoint.
@@ -61,16 +62,11 @@ pub fn train(config: &RunConfig, options: &TrainOptions) -> Result<TrainSummary>
 
 /// Continues the run in `run_dir` from its latest checkpoint.
 pub fn resume(run_dir: &Path, options: &TrainOptions) -> Result<TrainSummary> {
-    let run = RunDir::open(run_dir)?;
-    let config = RunConfig::load(run.root().join("config.toml"))?;
-    let checkpoint = run.checkpoints().join(LATEST);
-    if !checkpoint.is_file() {
-        bail!(
-            "{} has no checkpoint to resume from ({} is missing)",
-            run_dir.display(),
-            checkpoint.display()
-        );
-    }
+    let Resumable {
+        run,
+        config,
+        checkpoint,
+    } = Resumable::open(run_dir)?;
     Trainer::new(config, run, Some(checkpoint))?.run(options)
 }
 

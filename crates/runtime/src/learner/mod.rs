@@ -33,7 +33,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use iob_agent::{Agent, Transition};
 use iob_config::RunConfig;
 use iob_env::Environment;
@@ -53,7 +53,7 @@ use crate::envs::{make_env, make_sources};
 use crate::metrics::{EvalRecord, MetricsWindow, candidate_columns, crossed, progress_bar};
 use crate::rate_limiter::RateLimiter;
 use crate::run_dir::{CsvLog, RunDir, write_atomic};
-use crate::run_end::{LATEST, Outcome, RunEnd, TrainSummary};
+use crate::run_end::{Outcome, Resumable, RunEnd, TrainSummary};
 pub use crate::wiring::{QUEUED_BATCHES, data_path, iceoryx_config};
 
 /// File in the run folder holding the address the learner's gRPC service is bound to
@@ -104,22 +104,17 @@ pub struct LearnerSummary {
 /// Starts a new distributed run and serves it to the end.
 pub fn run_learner(config: &RunConfig, options: &LearnerOptions) -> Result<LearnerSummary> {
     let run = RunDir::create(config, options.out.as_deref())?;
-    Learner::new(config.clone(), run, false, options)?.run(options)
+    Learner::new(config.clone(), run, None, options)?.run(options)
 }
 
 /// Continues the run in `run_dir` from its latest checkpoint.
 pub fn resume_learner(run_dir: &Path, options: &LearnerOptions) -> Result<LearnerSummary> {
-    let run = RunDir::open(run_dir)?;
-    let config = RunConfig::load(run.root().join("config.toml"))?;
-    let checkpoint = run.checkpoints().join(LATEST);
-    if !checkpoint.is_file() {
-        bail!(
-            "{} has no checkpoint to resume from ({} is missing)",
-            run_dir.display(),
-            checkpoint.display()
-        );
-    }
-    Learner::new(config, run, true, options)?.run(options)
+    let Resumable {
+        run,
+        config,
+        checkpoint,
+    } = Resumable::open(run_dir)?;
+    Learner::new(config, run, Some(checkpoint), options)?.run(options)
 }
 
 /// The learner's metrics files and the update metrics since the last row.
@@ -154,7 +149,12 @@ struct Learner {
 }
 
 impl Learner {
-    fn new(config: RunConfig, run: RunDir, resume: bool, options: &LearnerOptions) -> Result<Self> {
+    fn new(
+        config: RunConfig,
+        run: RunDir,
+        checkpoint: Option<PathBuf>,
+        options: &LearnerOptions,
+    ) -> Result<Self> {
         iob_agent::set_threads(config.run.threads);
         let device = iob_agent::parse_device(&config.run.device)?;
         let eval_env = make_env(&config.env.task)?;
@@ -186,10 +186,9 @@ impl Learner {
             duplicates_dropped: 0,
         };
         let mut resumed_from = None;
-        if resume {
-            let path = run.checkpoints().join(LATEST);
+        if let Some(path) = &checkpoint {
             agent
-                .load_checkpoint(&path)
+                .load_checkpoint(path)
                 .with_context(|| format!("cannot resume from {}", path.display()))?;
             counters = read_counters(&run.checkpoints(), &agent)?;
             counters.limiter = counters.limiter.clone().with_settings_of(&config);
