@@ -9,7 +9,7 @@ use tch::Device;
 use crate::error::Result;
 use crate::guidance::{self, Precision};
 use crate::learner::Agent;
-use crate::replay::Transition;
+use crate::replay::{ReplayBuffer, Transition};
 use crate::rng::rng_for;
 use crate::sources::{RandomSource, SourcePolicy};
 
@@ -34,16 +34,16 @@ pub struct BenchReport {
     pub guidance_agreement: Option<f64>,
 }
 
-/// Fraction of replay states (`batches` actor minibatches) at which eq. 6 scored in bf16
-/// picks the same candidate as in fp32, with the same sampled actions.
-pub fn guidance_agreement(agent: &mut Agent, batches: usize) -> f64 {
+/// Fraction of the states of `replay` (`batches` actor minibatches) at which eq. 6 scored
+/// in bf16 picks the same candidate as in fp32, with the same sampled actions.
+pub fn guidance_agreement(agent: &mut Agent, replay: &ReplayBuffer, batches: usize) -> f64 {
     let (b, a) = (agent.config().batch_size, agent.act_dim() as i64);
     let c = agent.source_count() as i64 + 1;
     let m = agent.config().guidance_samples as i64;
     let alpha = agent.alpha();
     let (mut same, mut total) = (0i64, 0i64);
     for _ in 0..batches {
-        let batch = agent.sample_update_batch(b);
+        let batch = agent.sample_update_batch(replay, b);
         let pi = tch::no_grad(|| agent.actor_net().forward(&batch.obs));
         let cands = guidance::candidate_set(&batch.source_mean, &batch.source_log_std, &pi);
         let noise = agent.update_noise(&[c, m, b as i64, a]);
@@ -109,6 +109,7 @@ pub fn bench_learner(
     let mut agent = Agent::new(&cfg, obs_dim, act_dim, srcs, device, 0)?;
     agent.set_guidance_precision(precision);
     let precision = agent.guidance_precision();
+    let mut replay = agent.new_replay();
     let mut rng = rng_for(1, 0);
     use rand::Rng;
     let vec = |n: usize, rng: &mut rand_chacha::ChaCha8Rng| {
@@ -133,15 +134,15 @@ pub fn bench_learner(
                 .map(|&x| (x - 1.0) as f32)
                 .collect(),
         };
-        agent.observe(&t)?;
+        replay.push(&t)?;
     }
     for _ in 0..2 {
-        agent.update(agent.env_steps())?;
+        agent.update(&replay, replay.inserted())?;
     }
     let mut times = Vec::with_capacity(iters);
     for _ in 0..iters.max(1) {
         let start = Instant::now();
-        agent.update(agent.env_steps())?;
+        agent.update(&replay, replay.inserted())?;
         if let Device::Cuda(_) = device {
             tch::Cuda::synchronize(match device {
                 Device::Cuda(i) => i as i64,
@@ -167,6 +168,6 @@ pub fn bench_learner(
         device: format!("{device:?}"),
         guidance_precision: precision,
         guidance_agreement: (precision == Precision::Bf16)
-            .then(|| guidance_agreement(&mut agent, 4)),
+            .then(|| guidance_agreement(&mut agent, &replay, 4)),
     })
 }

@@ -2,14 +2,16 @@
 //!
 //! * A full checkpoint holds everything a run needs to continue exactly as if it had not
 //!   stopped: actor, critics, target critics, α, the three Adam states (moments and step),
-//!   the counters, the RNG stream positions and, optionally, the replay buffer.
+//!   the counters, the RNG stream positions, the replay buffer's count of inserted
+//!   transitions (`env_steps`) and, optionally, its rows.
 //! * An exported actor holds only the policy, for reuse as a source policy.
 //!
 //! Loading checks the format, the obs/action sizes, the architecture and every tensor's
 //! shape first, and says what does not match.
 //!
 //! This module is the file side (safetensors, manifest, format checks); which of the
-//! agent's tensors and counters go into a full checkpoint is `learner::state`.
+//! agent's tensors and counters, and what of the replay beside it, go into a full
+//! checkpoint is `learner::state`.
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};

@@ -26,7 +26,8 @@ pub fn evaluate<E: Environment>(
         let mut obs = env.reset()?;
         let mut success = false;
         loop {
-            let act = agent.act(&obs, Mode::Deterministic)?;
+            // The env step gates exploration only: any will do for the deterministic policy.
+            let act = agent.act(&obs, Mode::Deterministic, 0)?;
             let step = env.step(&act.action)?;
             total += step.reward;
             success |= step.success;

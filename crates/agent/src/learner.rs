@@ -1,5 +1,12 @@
-//! The learner: SAC with a K-critic ensemble (eq. 2, eq. 8), plus IOB's guidance
+//! The learner role: SAC with a K-critic ensemble (eq. 2, eq. 8), plus IOB's guidance
 //! regularisation (eq. 6, eq. 7), one gradient step at a time (Algorithm 2, lines 12-21).
+//!
+//! [`Agent`] owns the networks, the optimisers and the update, with the RNG streams they
+//! draw from. It does not own the replay buffer: whoever runs the learner (the trainer, the
+//! distributed learner) keeps a [`ReplayBuffer`] beside it, inserts into it, and lends it
+//! to [`Agent::update`], which draws its minibatches from the agent's update stream. The
+//! env step, which gates the random phase and the guidance, is the replay's count of
+//! inserted transitions, passed in by the caller.
 
 use iob_config::{AgentConfig, BetaMode};
 use rand_chacha::ChaCha8Rng;
@@ -14,7 +21,7 @@ use crate::gating::{check_setup, guidance_active};
 use crate::guidance::{self, Precision};
 use crate::host::to_vec;
 use crate::nets::Actor;
-use crate::replay::{Batch, ReplayBuffer, Transition};
+use crate::replay::{Batch, ReplayBuffer};
 use crate::rng::{normal, rng_for, stream};
 use crate::sources::{SourceOutput, SourcePolicy};
 use crate::weights::{Weights, actor_params_mut};
@@ -55,7 +62,8 @@ pub struct UpdateMetrics {
     pub score_margin: Option<f64>,
 }
 
-/// The whole learning state of one run.
+/// The learning state of one run: networks, optimisers, α, the sources and the RNG streams
+/// (the replay buffer it learns from is its caller's, see the module comment).
 pub struct Agent {
     cfg: AgentConfig,
     obs_dim: usize,
@@ -70,11 +78,10 @@ pub struct Agent {
     critic_opt: Adam,
     alpha_opt: Adam,
     sources: Vec<Box<dyn SourcePolicy>>,
-    replay: ReplayBuffer,
+    /// Draws the minibatch indices and the noise of every update, in a fixed order.
     update_rng: ChaCha8Rng,
     act_rng: ChaCha8Rng,
     updates: u64,
-    env_steps: u64,
     precision: Precision,
 }
 
@@ -116,7 +123,6 @@ impl Agent {
             actor_opt: Adam::new(&actor.params(), lr),
             critic_opt: Adam::new(&critics.params(), lr),
             alpha_opt: Adam::new(&[&log_alpha], cfg.alpha_learning_rate.unwrap_or(lr)),
-            replay: ReplayBuffer::new(cfg.replay_capacity, obs_dim, act_dim, sources.len()),
             cfg: cfg.clone(),
             obs_dim,
             act_dim,
@@ -130,7 +136,6 @@ impl Agent {
             update_rng: rng_for(seed, stream::UPDATE),
             act_rng: rng_for(seed, stream::ACT),
             updates: 0,
-            env_steps: 0,
             precision: guidance::resolve(cfg.guidance_precision, device),
         })
     }
@@ -151,12 +156,15 @@ impl Agent {
     pub fn updates(&self) -> u64 {
         self.updates
     }
-    /// Transitions observed.
-    pub fn env_steps(&self) -> u64 {
-        self.env_steps
-    }
-    pub fn replay(&self) -> &ReplayBuffer {
-        &self.replay
+    /// An empty replay buffer for this agent's transitions: `agent.replay_capacity` rows of
+    /// its observation, action and source sizes.
+    pub fn new_replay(&self) -> ReplayBuffer {
+        ReplayBuffer::new(
+            self.cfg.replay_capacity,
+            self.obs_dim,
+            self.act_dim,
+            self.sources.len(),
+        )
     }
     pub fn source_names(&self) -> Vec<String> {
         self.sources.iter().map(|s| s.name().to_owned()).collect()
@@ -180,14 +188,35 @@ impl Agent {
         self.cfg.target_entropy.unwrap_or(-(self.act_dim as f64))
     }
 
-    /// Whether `update()` has data: a full batch and the random-action phase over.
-    pub fn ready_to_update(&self) -> bool {
-        self.replay.len() >= self.cfg.batch_size && self.env_steps >= self.cfg.random_steps
+    /// Whether `update()` has data in `replay`: a full batch, and the random-action phase
+    /// over (counted in transitions ever inserted).
+    pub fn ready_to_update(&self, replay: &ReplayBuffer) -> bool {
+        self.ready_with(replay.len(), replay.inserted())
     }
 
-    /// Acts at a batch of states (Behavior-π in `Explore` mode, Algorithm 1), gated by the
-    /// agent's own count of observed transitions. Returns what to cache with each transition.
-    pub fn act_batch(&mut self, obs: &[Vec<f64>], mode: Mode) -> Result<Vec<Act>> {
+    /// [`Self::ready_to_update`] for a replay that holds `stored` transitions of the
+    /// `inserted` ever put in (to judge a batch row by row before inserting it whole).
+    pub fn ready_with(&self, stored: usize, inserted: u64) -> bool {
+        stored >= self.cfg.batch_size && inserted >= self.cfg.random_steps
+    }
+
+    /// Refuses a replay buffer whose rows are not this agent's transitions.
+    fn check_replay(&self, replay: &ReplayBuffer) -> Result<()> {
+        let theirs = (replay.obs_dim(), replay.act_dim(), replay.sources());
+        let ours = (self.obs_dim, self.act_dim, self.sources.len());
+        if theirs != ours {
+            return Err(AgentError::Invalid(format!(
+                "the replay buffer holds transitions of (obs, action, sources) sizes {theirs:?}, \
+                 this agent's are {ours:?}"
+            )));
+        }
+        Ok(())
+    }
+
+    /// Acts at a batch of states (Behavior-π in `Explore` mode, Algorithm 1); `env_step`
+    /// (the transitions inserted so far) gates the random phase and the guidance, as in
+    /// [`crate::BehaviorPolicy::act`]. Returns what to cache with each transition.
+    pub fn act_batch(&mut self, obs: &[Vec<f64>], mode: Mode, env_step: u64) -> Result<Vec<Act>> {
         let acting = Acting {
             cfg: &self.cfg,
             actor: &self.actor,
@@ -197,7 +226,7 @@ impl Agent {
             device: self.device,
             precision: self.precision,
         };
-        acting.act(&mut self.act_rng, obs, mode, self.env_steps)
+        acting.act(&mut self.act_rng, obs, mode, env_step)
     }
 
     /// The target policy's pre-tanh mean and log-std at a batch of states (row-major).
@@ -222,20 +251,16 @@ impl Agent {
         })
     }
 
-    pub fn act(&mut self, obs: &[f64], mode: Mode) -> Result<Act> {
-        Ok(self.act_batch(&[obs.to_vec()], mode)?.remove(0))
+    /// [`Self::act_batch`] at one state.
+    pub fn act(&mut self, obs: &[f64], mode: Mode, env_step: u64) -> Result<Act> {
+        Ok(self.act_batch(&[obs.to_vec()], mode, env_step)?.remove(0))
     }
 
-    /// Stores a transition (Algorithm 2 line 9) and counts an environment step.
-    pub fn observe(&mut self, transition: &Transition) -> Result<()> {
-        self.replay.push(transition)?;
-        self.env_steps += 1;
-        Ok(())
-    }
-
-    /// One gradient step (Algorithm 2 lines 13-20); `env_step` gates the guidance.
-    pub fn update(&mut self, env_step: u64) -> Result<UpdateMetrics> {
-        if self.replay.is_empty() {
+    /// One gradient step (Algorithm 2 lines 13-20) on minibatches of `replay`; `env_step`
+    /// gates the guidance.
+    pub fn update(&mut self, replay: &ReplayBuffer, env_step: u64) -> Result<UpdateMetrics> {
+        self.check_replay(replay)?;
+        if replay.is_empty() {
             return Err(AgentError::Invalid(
                 "update() called with an empty replay buffer".into(),
             ));
@@ -250,9 +275,7 @@ impl Agent {
         let dev = self.device;
 
         // Line 13: K minibatches, one per critic.
-        let cb = self
-            .replay
-            .sample((k * b) as usize, &mut self.update_rng, dev);
+        let cb = replay.sample((k * b) as usize, &mut self.update_rng, dev);
         let next_noise = normal(&mut self.update_rng, &[k * b, a], dev);
         // y = r + γ (1 - terminated) (min_k Q_θ̄k(s', a') - α log π(a'|s')), a' ~ π(·|s').
         // Truncated transitions are not terminal and bootstrap.
@@ -280,7 +303,7 @@ impl Agent {
         self.targets.polyak_from(&self.critics, self.cfg.tau);
 
         // Line 15: a minibatch for π_tar and α.
-        let ab = self.replay.sample(b as usize, &mut self.update_rng, dev);
+        let ab = replay.sample(b as usize, &mut self.update_rng, dev);
         let pi = self.actor.forward(&ab.obs);
         let noise = normal(&mut self.update_rng, &[b, a], dev);
         let sample = pi.sample(&noise);
@@ -432,10 +455,10 @@ impl Agent {
         self.sources.len()
     }
 
-    /// A replay minibatch of `batch` rows drawn from the update RNG stream, on the agent's
-    /// device (crate diagnostics: [`crate::bench::guidance_agreement`]).
-    pub(crate) fn sample_update_batch(&mut self, batch: usize) -> Batch {
-        self.replay.sample(batch, &mut self.update_rng, self.device)
+    /// A minibatch of `batch` rows of `replay` drawn from the update RNG stream, on the
+    /// agent's device (crate diagnostics: [`crate::bench::guidance_agreement`]).
+    pub(crate) fn sample_update_batch(&mut self, replay: &ReplayBuffer, batch: usize) -> Batch {
+        replay.sample(batch, &mut self.update_rng, self.device)
     }
 
     /// Standard normal noise of `shape` drawn from the update RNG stream, on the agent's

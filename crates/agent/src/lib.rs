@@ -1,16 +1,30 @@
 //! The learning core of `iob`: SAC, CUP and IOB (Li et al., "IOB: Integrating Optimization
 //! Transfer and Behavior Transfer for Multi-Policy Reuse") in tch.
 //!
+//! Three roles, which `iob-runtime` wires in one process (`iob train`) or across processes
+//! (`iob launch`):
+//!
+//! * the learner, [`Agent`]: the networks, the optimisers and the update;
+//! * replay, [`ReplayBuffer`]: what the environments' transitions go into and the learner
+//!   samples from, owned by whoever runs the learner and lent to [`Agent::update`];
+//! * the behaviour policy, [`BehaviorPolicy`]: Algorithm 1 in an actor process, from the
+//!   weights the learner broadcasts (the single-process trainer acts through
+//!   [`Agent::act_batch`], the same code on the live networks).
+//!
+//! The modules:
+//!
 //! * [`policy`]: the tanh-Gaussian policy distribution (log-prob, analytic KL).
 //! * [`nets`], [`ensemble`]: the actor, and the K-critic ensemble evaluated in one batched
 //!   matmul (`min_k Q_θk`, eq. 8).
 //! * [`guidance`]: the candidate set Π^s (eq. 5) and the guidance policy π_g (eq. 6).
 //! * [`gating`]: the setup check, and when eq. 6 guidance is on.
-//! * [`learner`]: [`Agent`], one gradient step of Algorithm 2 with the eq. 7 actor loss.
+//! * [`learner`]: [`Agent`], one gradient step of Algorithm 2 with the eq. 7 actor loss, on
+//!   minibatches of a replay buffer it is lent.
 //! * [`behavior`]: Behavior-π (Algorithm 1), also as a standalone [`BehaviorPolicy`] for
 //!   actor processes that receive [`Weights`].
 //! * [`sources`]: source policies (exported actors, scripted controllers, random).
-//! * [`replay`]: the replay buffer, which caches the sources' outputs per transition.
+//! * [`replay`]: the replay buffer, which caches the sources' outputs per transition; f64
+//!   [`Transition`]s from environments and f32 [`TransitionRows`] from the wire go in.
 //! * [`adam`], [`checkpoint`], [`weights`]: optimiser state, exact resume, broadcasts.
 //! * [`distill`]: behaviour cloning of an expert into an actor (`iob sources distill`).
 //! * [`evaluation`]: deterministic-policy evaluation (success rate, mean return).
@@ -47,7 +61,7 @@ pub use error::{AgentError, Result};
 pub use evaluation::{EvalResult, evaluate};
 pub use guidance::Precision;
 pub use learner::{Agent, UpdateMetrics};
-pub use replay::{ReplayBuffer, Transition};
+pub use replay::{ReplayBuffer, Transition, TransitionRows};
 pub use sources::{
     ActorSource, RandomSource, ScriptedFn, ScriptedSource, SourceOutput, SourcePolicy,
     build_sources,

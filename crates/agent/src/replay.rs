@@ -1,6 +1,14 @@
-//! The replay buffer D. Besides `(s, a, r, s', terminated, truncated)` each transition keeps
-//! the source policies' pre-tanh mean and log-std at `s`, computed once when it is inserted
-//! (paper, implementation details), so an update never runs the source networks.
+//! The replay role: the buffer D that the actors' transitions go into and the learner
+//! samples its minibatches from ([`crate::Agent::update`] borrows it; neither owns the other).
+//! Besides `(s, a, r, s', terminated, truncated)` each transition keeps the source policies'
+//! pre-tanh mean and log-std at `s`, computed once when it is inserted (paper,
+//! implementation details), so an update never runs the source networks.
+//!
+//! Everything is stored in f32. Two ways in: [`ReplayBuffer::push`] takes one f64
+//! [`Transition`] as an environment produces it (converted once, here), and
+//! [`ReplayBuffer::push_rows`] takes a whole batch of f32 columns as the wire carries them,
+//! with no conversion at all. The buffer also counts every transition ever inserted
+//! ([`ReplayBuffer::inserted`]): one per env step, which gates the random-action phase.
 
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
@@ -8,7 +16,7 @@ use tch::{Device, Tensor};
 
 use crate::error::{AgentError, Result};
 
-/// One environment transition as the learner stores it.
+/// One environment transition, in the f64 an environment produces.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Transition {
     pub obs: Vec<f64>,
@@ -37,11 +45,42 @@ pub struct Batch {
     pub source_log_std: Tensor,
 }
 
+/// A batch of transitions as f32 columns, row-major within each column (the layout of the
+/// wire's `TransitionBatch`): `rewards.len()` rows, each column that many rows of its width.
+#[derive(Debug, Clone, Copy)]
+pub struct TransitionRows<'a> {
+    /// `[rows * obs_dim]`.
+    pub obs: &'a [f32],
+    /// `[rows * act_dim]`.
+    pub actions: &'a [f32],
+    /// `[rows]`: the row count.
+    pub rewards: &'a [f32],
+    /// `[rows * obs_dim]`.
+    pub next_obs: &'a [f32],
+    /// `[rows]`.
+    pub terminated: &'a [bool],
+    /// `[rows]`.
+    pub truncated: &'a [bool],
+    /// `[rows * n_sources * act_dim]`, source-major within a row (see [`Transition`]).
+    pub source_mean: &'a [f32],
+    pub source_log_std: &'a [f32],
+}
+
+impl TransitionRows<'_> {
+    pub fn len(&self) -> usize {
+        self.rewards.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.rewards.is_empty()
+    }
+}
+
 /// Column name, per-row width.
 pub(crate) type Columns<'a> = [(&'static str, &'a Vec<f32>, usize); 8];
 
 /// A ring buffer of f32 columns; the oldest transitions are overwritten once full.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct ReplayBuffer {
     capacity: usize,
     obs_dim: usize,
@@ -49,6 +88,9 @@ pub struct ReplayBuffer {
     sources: usize,
     len: usize,
     next: usize,
+    /// Transitions ever inserted, those overwritten since and those stored before a
+    /// resume included.
+    inserted: u64,
     obs: Vec<f32>,
     action: Vec<f32>,
     reward: Vec<f32>,
@@ -70,6 +112,11 @@ fn write(column: &mut Vec<f32>, row: usize, width: usize, values: impl Iterator<
     }
 }
 
+/// Row `i` of a column of rows of `width` values.
+fn row_of(column: &[f32], i: usize, width: usize) -> &[f32] {
+    &column[i * width..(i + 1) * width]
+}
+
 impl ReplayBuffer {
     pub fn new(capacity: usize, obs_dim: usize, act_dim: usize, sources: usize) -> Self {
         Self {
@@ -79,6 +126,7 @@ impl ReplayBuffer {
             sources,
             len: 0,
             next: 0,
+            inserted: 0,
             obs: Vec::new(),
             action: Vec::new(),
             reward: Vec::new(),
@@ -107,65 +155,92 @@ impl ReplayBuffer {
         self.next
     }
 
+    pub fn obs_dim(&self) -> usize {
+        self.obs_dim
+    }
+
+    pub fn act_dim(&self) -> usize {
+        self.act_dim
+    }
+
+    /// The number of source policies whose outputs each transition caches.
+    pub fn sources(&self) -> usize {
+        self.sources
+    }
+
+    /// Transitions ever inserted: the run's env steps, as every step stores one. It goes on
+    /// counting when the ring overwrites, and a checkpoint keeps it even without the rows.
+    pub fn inserted(&self) -> u64 {
+        self.inserted
+    }
+
+    /// Stores one transition (Algorithm 2 line 9), converting its f64 values to f32.
     pub fn push(&mut self, t: &Transition) -> Result<()> {
+        let to32 = |v: &[f64]| v.iter().map(|&x| x as f32).collect::<Vec<_>>();
+        self.push_rows(&TransitionRows {
+            obs: &to32(&t.obs),
+            actions: &to32(&t.action),
+            rewards: &[t.reward as f32],
+            next_obs: &to32(&t.next_obs),
+            terminated: &[t.terminated],
+            truncated: &[t.truncated],
+            source_mean: &t.source_mean,
+            source_log_std: &t.source_log_std,
+        })
+    }
+
+    /// Stores a batch of f32 rows in order, as [`Self::push`] would one at a time. Every
+    /// column's length is checked first, so the batch goes in whole or not at all.
+    pub fn push_rows(&mut self, rows: &TransitionRows<'_>) -> Result<()> {
+        let n = rows.len();
         let (d, a, sa) = (self.obs_dim, self.act_dim, self.sources * self.act_dim);
-        let bad = |what: &str, got: usize, want: usize| {
-            Err(AgentError::Invalid(format!(
-                "transition {what} has {got} values, expected {want}"
-            )))
-        };
-        if t.obs.len() != d {
-            return bad("obs", t.obs.len(), d);
+        for (name, got, width) in [
+            ("obs", rows.obs.len(), d),
+            ("actions", rows.actions.len(), a),
+            ("next_obs", rows.next_obs.len(), d),
+            ("terminated", rows.terminated.len(), 1),
+            ("truncated", rows.truncated.len(), 1),
+            ("source_mean", rows.source_mean.len(), sa),
+            ("source_log_std", rows.source_log_std.len(), sa),
+        ] {
+            if got != n * width {
+                return Err(AgentError::Invalid(format!(
+                    "transition column `{name}` has {got} values, expected {n} rows x {width} \
+                     (rows are counted by `rewards`)"
+                )));
+            }
         }
-        if t.next_obs.len() != d {
-            return bad("next_obs", t.next_obs.len(), d);
-        }
-        if t.action.len() != a {
-            return bad("action", t.action.len(), a);
-        }
-        if t.source_mean.len() != sa || t.source_log_std.len() != sa {
-            return bad(
-                "source outputs",
-                t.source_mean.len().min(t.source_log_std.len()),
-                sa,
+        let flag = |b: bool| f32::from(u8::from(b));
+        for i in 0..n {
+            let row = self.next;
+            let cells = |col, width| row_of(col, i, width).iter().copied();
+            write(&mut self.obs, row, d, cells(rows.obs, d));
+            write(&mut self.action, row, a, cells(rows.actions, a));
+            write(&mut self.reward, row, 1, cells(rows.rewards, 1));
+            write(&mut self.next_obs, row, d, cells(rows.next_obs, d));
+            write(
+                &mut self.terminated,
+                row,
+                1,
+                std::iter::once(flag(rows.terminated[i])),
             );
+            write(
+                &mut self.truncated,
+                row,
+                1,
+                std::iter::once(flag(rows.truncated[i])),
+            );
+            write(&mut self.source_mean, row, sa, cells(rows.source_mean, sa));
+            write(
+                &mut self.source_log_std,
+                row,
+                sa,
+                cells(rows.source_log_std, sa),
+            );
+            self.next = (self.next + 1) % self.capacity;
+            self.len = (self.len + 1).min(self.capacity);
+            self.inserted += 1;
         }
-        let row = self.next;
-        write(&mut self.obs, row, d, t.obs.iter().map(|&x| x as f32));
-        write(&mut self.action, row, a, t.action.iter().map(|&x| x as f32));
-        write(&mut self.reward, row, 1, std::iter::once(t.reward as f32));
-        write(
-            &mut self.next_obs,
-            row,
-            d,
-            t.next_obs.iter().map(|&x| x as f32),
-        );
-        write(
-            &mut self.terminated,
-            row,
-            1,
-            std::iter::once(t.terminated as u8 as f32),
-        );
-        write(
-            &mut self.truncated,
-            row,
-            1,
-            std::iter::once(t.truncated as u8 as f32),
-        );
-        write(
-            &mut self.source_mean,
-            row,
-            sa,
-            t.source_mean.iter().copied(),
-        );
-        write(
-            &mut self.source_log_std,
-            row,
-            sa,
-            t.source_log_std.iter().copied(),
-        );
-        self.next = (self.next + 1) % self.capacity;
-        self.len = (self.len + 1).min(self.capacity);
         Ok(())
     }
 
@@ -254,6 +329,12 @@ impl ReplayBuffer {
         self.next = cursor;
         Ok(())
     }
+
+    /// Sets the count of transitions ever inserted (from a checkpoint, which keeps it
+    /// whether or not it holds the rows).
+    pub(crate) fn restore_inserted(&mut self, inserted: u64) {
+        self.inserted = inserted;
+    }
 }
 
 #[cfg(test)]
@@ -302,16 +383,145 @@ mod tests {
         assert_eq!(b.source_mean.size(), vec![2, 64, 1]);
     }
 
+    /// Transitions `0..n` as the wire would carry them: f32 columns.
+    struct Columns32 {
+        obs: Vec<f32>,
+        actions: Vec<f32>,
+        rewards: Vec<f32>,
+        next_obs: Vec<f32>,
+        terminated: Vec<bool>,
+        truncated: Vec<bool>,
+        source_mean: Vec<f32>,
+        source_log_std: Vec<f32>,
+    }
+
+    impl Columns32 {
+        fn of(ts: &[Transition]) -> Self {
+            let cat = |f: &dyn Fn(&Transition) -> Vec<f32>| ts.iter().flat_map(f).collect();
+            let to32 = |v: &[f64]| v.iter().map(|&x| x as f32).collect::<Vec<_>>();
+            Self {
+                obs: cat(&|t| to32(&t.obs)),
+                actions: cat(&|t| to32(&t.action)),
+                rewards: cat(&|t| vec![t.reward as f32]),
+                next_obs: cat(&|t| to32(&t.next_obs)),
+                terminated: ts.iter().map(|t| t.terminated).collect(),
+                truncated: ts.iter().map(|t| t.truncated).collect(),
+                source_mean: cat(&|t| t.source_mean.clone()),
+                source_log_std: cat(&|t| t.source_log_std.clone()),
+            }
+        }
+
+        fn rows(&self) -> TransitionRows<'_> {
+            TransitionRows {
+                obs: &self.obs,
+                actions: &self.actions,
+                rewards: &self.rewards,
+                next_obs: &self.next_obs,
+                terminated: &self.terminated,
+                truncated: &self.truncated,
+                source_mean: &self.source_mean,
+                source_log_std: &self.source_log_std,
+            }
+        }
+    }
+
     #[test]
-    fn wrong_sizes_are_refused() {
+    fn f32_rows_store_and_sample_exactly_as_f64_transitions() {
+        // Fractional values that f32 rounds, truncations, and enough rows to wrap the ring.
+        let ts: Vec<Transition> = (0..7)
+            .map(|i| {
+                let mut t = transition(i);
+                t.obs[1] = 0.1 * i as f64;
+                t.reward = -1.0 / 3.0 * i as f64;
+                t.truncated = i % 3 == 1;
+                t
+            })
+            .collect();
+        let mut one_by_one = ReplayBuffer::new(5, 2, 1, 2);
+        for t in &ts {
+            one_by_one.push(t).unwrap();
+        }
+        let columns = Columns32::of(&ts);
+        let mut batched = ReplayBuffer::new(5, 2, 1, 2);
+        // In two batches, the second one wrapping around the ring.
+        let (head, tail) = (Columns32::of(&ts[..3]), Columns32::of(&ts[3..]));
+        batched.push_rows(&head.rows()).unwrap();
+        batched.push_rows(&tail.rows()).unwrap();
+        assert_eq!(batched, one_by_one);
+        assert_eq!(batched.inserted(), 7);
+        let mut whole = ReplayBuffer::new(5, 2, 1, 2);
+        whole.push_rows(&columns.rows()).unwrap();
+        assert_eq!(whole, one_by_one);
+
+        let draw = |r: &ReplayBuffer| {
+            let b = r.sample(32, &mut rng_for(3, 1), Device::Cpu);
+            [
+                b.obs,
+                b.action,
+                b.reward,
+                b.next_obs,
+                b.terminated,
+                b.source_mean,
+                b.source_log_std,
+            ]
+            .map(|t| Vec::<f32>::try_from(t.flatten(0, -1)).unwrap())
+        };
+        assert_eq!(draw(&batched), draw(&one_by_one));
+    }
+
+    #[test]
+    fn wrong_sizes_are_refused_naming_the_column() {
         let mut r = ReplayBuffer::new(3, 2, 1, 2);
         let mut t = transition(0);
         t.source_mean.pop();
-        assert!(
-            r.push(&t)
-                .unwrap_err()
-                .to_string()
-                .contains("source outputs")
-        );
+        let err = r.push(&t).unwrap_err().to_string();
+        assert!(err.contains("`source_mean` has 1 values"), "{err}");
+
+        // A batch with one bad column is refused whole: nothing is stored.
+        let good = Columns32::of(&[transition(0), transition(1)]);
+        for (name, rows) in [
+            (
+                "obs",
+                TransitionRows {
+                    obs: &good.obs[1..],
+                    ..good.rows()
+                },
+            ),
+            (
+                "actions",
+                TransitionRows {
+                    actions: &good.actions[..1],
+                    ..good.rows()
+                },
+            ),
+            (
+                "next_obs",
+                TransitionRows {
+                    next_obs: &[],
+                    ..good.rows()
+                },
+            ),
+            (
+                "truncated",
+                TransitionRows {
+                    truncated: &[false],
+                    ..good.rows()
+                },
+            ),
+            (
+                "source_log_std",
+                TransitionRows {
+                    source_log_std: &good.source_mean[1..],
+                    ..good.rows()
+                },
+            ),
+        ] {
+            let err = r.push_rows(&rows).unwrap_err().to_string();
+            assert!(err.contains(&format!("column `{name}`")), "{name}: {err}");
+            assert!(err.contains("expected 2 rows x"), "{name}: {err}");
+        }
+        assert_eq!((r.len(), r.inserted()), (0, 0));
+        r.push_rows(&good.rows()).unwrap();
+        assert_eq!((r.len(), r.inserted()), (2, 2));
     }
 }

@@ -3,7 +3,10 @@
 mod common;
 
 use common::{agent, fill, small_cfg};
-use iob_agent::{ActorSource, Agent, BehaviorPolicy, Mode, SourcePolicy, UpdateMetrics};
+use iob_agent::{
+    ActorSource, Agent, BehaviorPolicy, Mode, ReplayBuffer, SourcePolicy, TransitionRows,
+    UpdateMetrics,
+};
 use iob_config::Algorithm;
 use iob_env::{Environment, PointReach};
 use rand::{Rng, SeedableRng};
@@ -16,9 +19,9 @@ fn random_obs(n: usize, seed: u64) -> Vec<Vec<f64>> {
         .collect()
 }
 
-fn updates(agent: &mut Agent, n: usize) -> Vec<UpdateMetrics> {
+fn updates(agent: &mut Agent, replay: &ReplayBuffer, n: usize) -> Vec<UpdateMetrics> {
     (0..n)
-        .map(|_| agent.update(agent.env_steps()).unwrap())
+        .map(|_| agent.update(replay, replay.inserted()).unwrap())
         .collect()
 }
 
@@ -29,7 +32,7 @@ fn behavior_uses_the_guidance_at_rate_epsilon() {
     let n = 4000;
     let obs = random_obs(n, 1);
     let mut a = agent(&cfg, 0);
-    let acts = a.act_batch(&obs, Mode::Explore).unwrap();
+    let acts = a.act_batch(&obs, Mode::Explore, 0).unwrap();
     let guided = acts.iter().filter(|x| x.guided.is_some()).count() as f64 / n as f64;
     let sd = (0.2f64 * 0.8 / n as f64).sqrt();
     assert!(
@@ -55,16 +58,16 @@ fn behavior_uses_the_guidance_at_rate_epsilon() {
     );
     assert_eq!(
         actor.act(&obs[..5], Mode::Deterministic, 10).unwrap(),
-        a.act_batch(&obs[..5], Mode::Deterministic).unwrap()
+        a.act_batch(&obs[..5], Mode::Deterministic, 0).unwrap()
     );
 
     // CUP never acts from the guidance; nor does IOB before guidance_start.
     cfg.algorithm = Algorithm::Cup;
-    let acts = agent(&cfg, 0).act_batch(&obs, Mode::Explore).unwrap();
+    let acts = agent(&cfg, 0).act_batch(&obs, Mode::Explore, 0).unwrap();
     assert!(acts.iter().all(|x| x.guided.is_none()));
     cfg.algorithm = Algorithm::Iob;
     cfg.guidance_start = 1_000_000;
-    let acts = agent(&cfg, 0).act_batch(&obs, Mode::Explore).unwrap();
+    let acts = agent(&cfg, 0).act_batch(&obs, Mode::Explore, 0).unwrap();
     assert!(acts.iter().all(|x| x.guided.is_none()));
 }
 
@@ -73,14 +76,14 @@ fn random_steps_act_uniformly_and_evaluation_is_deterministic() {
     let cfg = small_cfg(Algorithm::Sac);
     let mut a = agent(&cfg, 0);
     let obs = random_obs(2000, 2);
-    let acts = a.act_batch(&obs, Mode::Explore).unwrap();
+    let acts = a.act_batch(&obs, Mode::Explore, 0).unwrap();
     let mean_abs: f64 = acts.iter().map(|x| x.action[0].abs()).sum::<f64>() / 2000.0;
     assert!(
         (mean_abs - 0.5).abs() < 0.03,
         "uniform on [-1, 1] has E|a| = 0.5, got {mean_abs}"
     );
-    let d1 = a.act_batch(&obs[..10], Mode::Deterministic).unwrap();
-    let d2 = a.act_batch(&obs[..10], Mode::Deterministic).unwrap();
+    let d1 = a.act_batch(&obs[..10], Mode::Deterministic, 0).unwrap();
+    let d2 = a.act_batch(&obs[..10], Mode::Deterministic, 0).unwrap();
     assert_eq!(d1, d2);
     let p = a.policy_at(&obs[..10]).unwrap();
     for (i, d) in d1.iter().enumerate() {
@@ -104,8 +107,9 @@ fn ensemble_members_start_different_and_stay_different() {
         start.iter().all(|&d| d > 0.01),
         "members start different: {start:?}"
     );
-    fill(&mut a, 1000, 3);
-    updates(&mut a, 200);
+    let mut replay = a.new_replay();
+    fill(&mut a, &mut replay, 1000, 3);
+    updates(&mut a, &replay, 200);
     let end: Vec<f64> = pairs
         .iter()
         .map(|&(i, j)| a.critic_member_distance(i, j))
@@ -123,9 +127,11 @@ fn same_seed_same_results_other_seed_other_results() {
     let cfg = small_cfg(Algorithm::Iob);
     let run = |seed: u64| {
         let mut a = agent(&cfg, seed);
-        fill(&mut a, 600, 5);
-        let m = updates(&mut a, 15);
-        (m, a.act_batch(&random_obs(20, 4), Mode::Explore).unwrap())
+        let mut replay = a.new_replay();
+        fill(&mut a, &mut replay, 600, 5);
+        let m = updates(&mut a, &replay, 15);
+        let acts = a.act_batch(&random_obs(20, 4), Mode::Explore, replay.inserted());
+        (m, acts.unwrap())
     };
     let (m1, acts1) = run(7);
     let (m2, acts2) = run(7);
@@ -144,22 +150,26 @@ fn checkpoint_round_trip_gives_identical_actions() {
     let dir = tempfile::tempdir().unwrap();
     let cfg = small_cfg(Algorithm::Iob);
     let mut a = agent(&cfg, 1);
-    fill(&mut a, 600, 1);
-    updates(&mut a, 10);
+    let mut replay = a.new_replay();
+    fill(&mut a, &mut replay, 600, 1);
+    updates(&mut a, &replay, 10);
     let obs = random_obs(32, 6);
     let ckpt = dir.path().join("agent.safetensors");
-    a.save_checkpoint(&ckpt, false).unwrap();
+    a.save_checkpoint(&ckpt, &replay, false).unwrap();
     let mut b = agent(&cfg, 99);
+    let mut b_replay = b.new_replay();
     assert_ne!(
-        b.act_batch(&obs, Mode::Deterministic).unwrap(),
-        a.act_batch(&obs, Mode::Deterministic).unwrap()
+        b.act_batch(&obs, Mode::Deterministic, 0).unwrap(),
+        a.act_batch(&obs, Mode::Deterministic, 0).unwrap()
     );
-    b.load_checkpoint(&ckpt).unwrap();
+    b.load_checkpoint(&ckpt, &mut b_replay).unwrap();
     assert_eq!(
-        b.act_batch(&obs, Mode::Deterministic).unwrap(),
-        a.act_batch(&obs, Mode::Deterministic).unwrap()
+        b.act_batch(&obs, Mode::Deterministic, 0).unwrap(),
+        a.act_batch(&obs, Mode::Deterministic, 0).unwrap()
     );
     assert_eq!(b.updates(), 10);
+    // Without its rows, the replay comes back empty but keeps counting env steps.
+    assert_eq!((b_replay.len(), b_replay.inserted()), (0, 600));
 
     // An exported actor, reused as a source policy, outputs exactly the agent's policy.
     let exported = dir.path().join("actor.safetensors");
@@ -175,23 +185,23 @@ fn resuming_gives_the_same_next_updates_as_not_stopping() {
     let ckpt = dir.path().join("resume.safetensors");
     let cfg = small_cfg(Algorithm::Iob);
     let mut a = agent(&cfg, 2);
-    fill(&mut a, 700, 2);
-    updates(&mut a, 12);
-    a.save_checkpoint(&ckpt, true).unwrap();
-    let continue_run = |agent: &mut Agent| {
+    let mut a_replay = a.new_replay();
+    fill(&mut a, &mut a_replay, 700, 2);
+    updates(&mut a, &a_replay, 12);
+    a.save_checkpoint(&ckpt, &a_replay, true).unwrap();
+    let continue_run = |agent: &mut Agent, replay: &mut ReplayBuffer| {
         // More environment steps (Behavior-π draws from the act stream) and updates.
-        fill(agent, 30, 77);
-        let m = updates(agent, 12);
-        (
-            m,
-            agent.act_batch(&random_obs(8, 3), Mode::Explore).unwrap(),
-        )
+        fill(agent, replay, 30, 77);
+        let m = updates(agent, replay, 12);
+        let acts = agent.act_batch(&random_obs(8, 3), Mode::Explore, replay.inserted());
+        (m, acts.unwrap())
     };
-    let uninterrupted = continue_run(&mut a);
+    let uninterrupted = continue_run(&mut a, &mut a_replay);
     let mut b = agent(&cfg, 12345);
-    b.load_checkpoint(&ckpt).unwrap();
-    assert_eq!(b.replay().len(), 700);
-    let resumed = continue_run(&mut b);
+    let mut b_replay = b.new_replay();
+    b.load_checkpoint(&ckpt, &mut b_replay).unwrap();
+    assert_eq!((b_replay.len(), b_replay.inserted()), (700, 700));
+    let resumed = continue_run(&mut b, &mut b_replay);
     assert_eq!(uninterrupted.0, resumed.0, "updates after resume differ");
     assert_eq!(uninterrupted.1, resumed.1, "actions after resume differ");
 }
@@ -202,14 +212,16 @@ fn mismatched_or_corrupt_checkpoints_are_refused_with_the_reason() {
     let ckpt = dir.path().join("a.safetensors");
     let cfg = small_cfg(Algorithm::Iob);
     let a = agent(&cfg, 0);
-    a.save_checkpoint(&ckpt, false).unwrap();
+    a.save_checkpoint(&ckpt, &a.new_replay(), false).unwrap();
+    // Loading into an agent with its own empty replay; the errors are the agent's.
+    let load = |agent: &mut Agent, path: &std::path::Path| {
+        let mut replay = agent.new_replay();
+        agent.load_checkpoint(path, &mut replay)
+    };
 
     let mut wider = cfg.clone();
     wider.critic_hidden = vec![32, 32];
-    let err = agent(&wider, 0)
-        .load_checkpoint(&ckpt)
-        .unwrap_err()
-        .to_string();
+    let err = load(&mut agent(&wider, 0), &ckpt).unwrap_err().to_string();
     assert!(
         err.contains("critics [64, 64] x 4") && err.contains("[32, 32]"),
         "{err}"
@@ -226,15 +238,14 @@ fn mismatched_or_corrupt_checkpoints_are_refused_with_the_reason() {
     let err = {
         let src: Vec<Box<dyn SourcePolicy>> = vec![Box::new(iob_agent::RandomSource::new(5, 2))];
         let mut other_task = Agent::new(&cfg, 5, 2, src, Device::Cpu, 0).unwrap();
-        other_task.load_checkpoint(&ckpt).unwrap_err().to_string()
+        load(&mut other_task, &ckpt).unwrap_err().to_string()
     };
     assert!(
         err.contains("observations of size 4") && err.contains("this task has 5"),
         "{err}"
     );
 
-    let err = agent(&small_cfg(Algorithm::Sac), 0)
-        .load_checkpoint(&ckpt)
+    let err = load(&mut agent(&small_cfg(Algorithm::Sac), 0), &ckpt)
         .unwrap_err()
         .to_string();
     assert!(err.contains("1 source policies"), "{err}");
@@ -242,16 +253,12 @@ fn mismatched_or_corrupt_checkpoints_are_refused_with_the_reason() {
     let bytes = std::fs::read(&ckpt).unwrap();
     let broken = dir.path().join("broken.safetensors");
     std::fs::write(&broken, &bytes[..bytes.len() / 2]).unwrap();
-    let err = agent(&cfg, 0)
-        .load_checkpoint(&broken)
-        .unwrap_err()
-        .to_string();
+    let err = load(&mut agent(&cfg, 0), &broken).unwrap_err().to_string();
     assert!(err.contains("not a valid iob-checkpoint file"), "{err}");
 
     let actor_only = dir.path().join("actor.safetensors");
     a.export_actor(&actor_only).unwrap();
-    let err = agent(&cfg, 0)
-        .load_checkpoint(&actor_only)
+    let err = load(&mut agent(&cfg, 0), &actor_only)
         .unwrap_err()
         .to_string();
     assert!(err.contains("iob-actor"), "{err}");
@@ -267,7 +274,8 @@ fn weights_carry_the_critics_and_refuse_other_shapes() {
     // Their wire encoding is tested in iob-transport (`weights`).
     let cfg = small_cfg(Algorithm::Iob);
     let mut a = agent(&cfg, 4);
-    fill(&mut a, 300, 4);
+    let mut replay = a.new_replay();
+    fill(&mut a, &mut replay, 300, 4);
     let w = a.weights().unwrap();
     assert!(
         w.get("critic.first.w_state").is_some(),
@@ -293,6 +301,63 @@ fn weights_carry_the_critics_and_refuse_other_shapes() {
 }
 
 #[test]
+fn updates_from_f32_rows_equal_updates_from_f64_transitions() {
+    // The same explored transitions, into one replay one by one as f64 (the trainer) and
+    // into another as f32 columns in batches of 50 (the distributed ingest).
+    let cfg = small_cfg(Algorithm::Iob);
+    let mut explorer = agent(&cfg, 6);
+    let mut by_transition = explorer.new_replay();
+    let explored = fill(&mut explorer, &mut by_transition, 600, 6);
+    let mut by_rows = explorer.new_replay();
+    let to32 = |v: &[f64]| v.iter().map(|&x| x as f32).collect::<Vec<f32>>();
+    for batch in explored.chunks(50) {
+        let column = |f: &dyn Fn(&iob_agent::Transition) -> Vec<f32>| -> Vec<f32> {
+            batch.iter().flat_map(f).collect()
+        };
+        let flags = |f: &dyn Fn(&iob_agent::Transition) -> bool| -> Vec<bool> {
+            batch.iter().map(f).collect()
+        };
+        let (obs, actions, next_obs) = (
+            column(&|t| to32(&t.obs)),
+            column(&|t| to32(&t.action)),
+            column(&|t| to32(&t.next_obs)),
+        );
+        let rewards = column(&|t| vec![t.reward as f32]);
+        let (terminated, truncated) = (flags(&|t| t.terminated), flags(&|t| t.truncated));
+        let (source_mean, source_log_std) = (
+            column(&|t| t.source_mean.clone()),
+            column(&|t| t.source_log_std.clone()),
+        );
+        by_rows
+            .push_rows(&TransitionRows {
+                obs: &obs,
+                actions: &actions,
+                rewards: &rewards,
+                next_obs: &next_obs,
+                terminated: &terminated,
+                truncated: &truncated,
+                source_mean: &source_mean,
+                source_log_std: &source_log_std,
+            })
+            .unwrap();
+    }
+    assert_eq!(by_rows.inserted(), by_transition.inserted());
+    let (mut x, mut y) = (agent(&cfg, 8), agent(&cfg, 8));
+    assert_eq!(
+        updates(&mut x, &by_transition, 10),
+        updates(&mut y, &by_rows, 10)
+    );
+
+    // A replay of other transitions is refused.
+    let other = ReplayBuffer::new(1000, 5, 2, 1);
+    let err = x.update(&other, 0).unwrap_err().to_string();
+    assert!(
+        err.contains("(5, 2, 1)") && err.contains("(4, 2, 1)"),
+        "{err}"
+    );
+}
+
+#[test]
 fn truncation_bootstraps_and_termination_does_not() {
     // Two replay buffers that differ only in the flag of every transition: with all
     // transitions terminal the TD target is the reward alone.
@@ -301,22 +366,24 @@ fn truncation_bootstraps_and_termination_does_not() {
     cfg.batch_size = 64;
     let build = |terminated: bool| {
         let mut a = agent(&cfg, 0);
+        let mut replay = a.new_replay();
         let mut env = PointReach::new(0);
         let obs = env.reset().unwrap();
         for _ in 0..64 {
-            a.observe(&iob_agent::Transition {
-                obs: obs.clone(),
-                action: vec![0.0, 0.0],
-                reward: -1.0,
-                next_obs: obs.clone(),
-                terminated,
-                truncated: !terminated,
-                source_mean: vec![],
-                source_log_std: vec![],
-            })
-            .unwrap();
+            replay
+                .push(&iob_agent::Transition {
+                    obs: obs.clone(),
+                    action: vec![0.0, 0.0],
+                    reward: -1.0,
+                    next_obs: obs.clone(),
+                    terminated,
+                    truncated: !terminated,
+                    source_mean: vec![],
+                    source_log_std: vec![],
+                })
+                .unwrap();
         }
-        a.update(64).unwrap()
+        a.update(&replay, 64).unwrap()
     };
     assert!((build(true).target_mean + 1.0).abs() < 1e-6);
     assert!((build(false).target_mean + 1.0).abs() > 1e-3);
@@ -344,9 +411,10 @@ fn bf16_guidance_scoring_picks_the_fp32_guidance_on_99_percent_of_states() {
     ];
     tch::set_num_threads(1);
     let mut a = Agent::new(&cfg, 4, 2, sources, Device::Cpu, 11).unwrap();
-    fill(&mut a, 1500, 11);
-    updates(&mut a, 300);
-    let agreement = iob_agent::bench::guidance_agreement(&mut a, 8);
+    let mut replay = a.new_replay();
+    fill(&mut a, &mut replay, 1500, 11);
+    updates(&mut a, &replay, 300);
+    let agreement = iob_agent::bench::guidance_agreement(&mut a, &replay, 8);
     assert!(
         agreement >= 0.99,
         "bf16 guidance agrees with fp32 on only {:.2}% of states",

@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
-use iob_agent::{Agent, EvalResult};
+use iob_agent::{Agent, EvalResult, ReplayBuffer};
 use iob_config::RunConfig;
 use iob_env::Environment;
 use serde::{Deserialize, Serialize};
@@ -158,36 +158,44 @@ impl RunEnd {
         Ok(r)
     }
 
-    /// Writes the agent's checkpoint and the role's counters, crash-safe (see
+    /// Writes the checkpoint of the agent and its replay (the rows with
+    /// `run.checkpoint_replay`), and the role's counters, crash-safe (see
     /// [`write_checkpoint`]): a process stopped at any point leaves a pair that a resume
     /// can use.
-    pub fn checkpoint(&mut self, agent: &Agent, state: &impl Serialize) -> Result<()> {
-        let replay = self.checkpoint_replay;
+    pub fn checkpoint(
+        &mut self,
+        agent: &Agent,
+        replay: &ReplayBuffer,
+        state: &impl Serialize,
+    ) -> Result<()> {
+        let with_rows = self.checkpoint_replay;
         let path = write_checkpoint(
             &self.checkpoints,
             LATEST,
             self.state_file,
-            |p| Ok(agent.save_checkpoint(p, replay)?),
+            |p| Ok(agent.save_checkpoint(p, replay, with_rows)?),
             state,
         )?;
-        let at = (agent.env_steps(), agent.updates());
+        let at = (replay.inserted(), agent.updates());
         self.checkpointed_at = Some(at);
         tracing::info!(env_step = at.0, updates = at.1, path = %path.display(), "checkpoint");
         Ok(())
     }
 
-    /// Ends the run where `agent` stands: the final evaluation (none when interrupted or
-    /// when `run.eval_episodes` is 0), a final checkpoint unless this process has just
-    /// written one, and the trained actor as `actor.safetensors`. Returns the summary; the
-    /// caller writes it.
+    /// Ends the run where `agent` and `replay` stand (the env step is the transitions
+    /// `replay` has taken in): the final evaluation (none when interrupted or when
+    /// `run.eval_episodes` is 0), a final checkpoint unless this process has just written
+    /// one, and the trained actor as `actor.safetensors`. Returns the summary; the caller
+    /// writes it.
     pub fn finish<S: Counters>(
         &mut self,
         agent: &mut Agent,
+        replay: &ReplayBuffer,
         state: &mut S,
         eval_log: &mut CsvLog,
         outcome: &Outcome,
     ) -> Result<TrainSummary> {
-        let t = agent.env_steps();
+        let t = replay.inserted();
         let final_eval = if outcome.interrupted || self.eval_episodes == 0 {
             None
         } else if outcome.evaluated_now {
@@ -196,7 +204,7 @@ impl RunEnd {
             Some(self.evaluate(agent, state.eval_record(), t, eval_log)?)
         };
         if self.checkpointed_at != Some((t, agent.updates())) {
-            self.checkpoint(agent, state)?;
+            self.checkpoint(agent, replay, state)?;
         }
         agent
             .export_actor(&self.root.join("actor.safetensors"))

@@ -1,6 +1,9 @@
-//! The single-process trainer behind `iob train`: environments and agent in one process
-//! (Algorithm 2), with periodic evaluation, CSV metrics, checkpoints and a summary in a run
-//! folder. It is the reference the distributed runtime is compared against.
+//! The single-process trainer behind `iob train`: environments, replay and learner in one
+//! process (Algorithm 2), with periodic evaluation, CSV metrics, checkpoints and a summary
+//! in a run folder. It is the reference the distributed runtime is compared against.
+//!
+//! The trainer owns the [`ReplayBuffer`] beside the [`Agent`]: each step's f64 transitions
+//! go into it (converted to f32 there, once), and every update samples from it.
 //!
 //! Resume is exact: checkpoints are taken only when every environment is at the start of an
 //! episode, and at each such boundary the environments are reseeded from `(seed, step)`, so
@@ -12,7 +15,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 use anyhow::{Context, Result};
-use iob_agent::{Agent, Mode, Transition};
+use iob_agent::{Agent, Mode, ReplayBuffer, Transition};
 use iob_config::RunConfig;
 use iob_env::{Environment, VecEnv};
 use serde::{Deserialize, Serialize};
@@ -70,14 +73,14 @@ pub fn resume(run_dir: &Path, options: &TrainOptions) -> Result<TrainSummary> {
     Trainer::new(config, run, Some(checkpoint))?.run(options)
 }
 
-/// The counters that belong to the agent checkpoint just loaded from `dir`.
-fn read_state(dir: &Path, agent: &Agent) -> Result<TrainerState> {
+/// The counters that belong to the agent checkpoint just loaded from `dir`, which was
+/// taken at env step `env_steps`.
+fn read_state(dir: &Path, env_steps: u64) -> Result<TrainerState> {
     read_checkpoint_state(dir, TRAINER_STATE, |state: &TrainerState| {
         anyhow::ensure!(
-            state.env_steps == agent.env_steps(),
-            "step {} there, but step {} in the checkpoint",
+            state.env_steps == env_steps,
+            "step {} there, but step {env_steps} in the checkpoint",
             state.env_steps,
-            agent.env_steps()
         );
         Ok(())
     })
@@ -87,6 +90,8 @@ struct Trainer {
     config: RunConfig,
     run: RunDir,
     agent: Agent,
+    /// The transitions the agent learns from; its insert count is the env step.
+    replay: ReplayBuffer,
     envs: VecEnv<Box<dyn Environment>>,
     /// Evaluation, checkpoints and the end of the run.
     end: RunEnd,
@@ -118,12 +123,13 @@ impl Trainer {
             config.run.seed,
         )
         .context("cannot build the agent")?;
+        let mut replay = agent.new_replay();
         let mut state = TrainerState::default();
         if let Some(path) = &checkpoint {
             agent
-                .load_checkpoint(path)
+                .load_checkpoint(path, &mut replay)
                 .with_context(|| format!("cannot resume from {}", path.display()))?;
-            state = read_state(&run.checkpoints(), &agent)?;
+            state = read_state(&run.checkpoints(), replay.inserted())?;
             // Rows logged after the checkpoint are logged again by this run.
             run.rewind_metrics(state.env_steps)?;
         }
@@ -137,6 +143,7 @@ impl Trainer {
             config,
             run,
             agent,
+            replay,
             envs,
             end,
             state,
@@ -205,7 +212,8 @@ impl Trainer {
             let at_boundary = self.episode_steps.iter().all(|&s| s == 0);
             if at_boundary && next_checkpoint.is_some_and(|c| t >= c) {
                 // Crash-safe: a crash at any point leaves a pair `resume` can use.
-                self.end.checkpoint(&self.agent, &self.state)?;
+                self.end
+                    .checkpoint(&self.agent, &self.replay, &self.state)?;
                 next_checkpoint = next_multiple(t, cfg.run.checkpoint_every);
             }
             if stop.load(Ordering::SeqCst) && at_boundary {
@@ -229,9 +237,13 @@ impl Trainer {
                 .last_eval
                 .is_some_and(|(t, _)| t == self.state.env_steps),
         };
-        let summary = self
-            .end
-            .finish(&mut self.agent, &mut self.state, &mut eval_log, &outcome)?;
+        let summary = self.end.finish(
+            &mut self.agent,
+            &self.replay,
+            &mut self.state,
+            &mut eval_log,
+            &outcome,
+        )?;
         self.run.write_summary(&summary)?;
         Ok(summary)
     }
@@ -240,7 +252,9 @@ impl Trainer {
     /// (lines 12-21).
     fn step_all(&mut self, episode_log: &mut CsvLog, window: &mut MetricsWindow) -> Result<()> {
         let obs = self.envs.observations().to_vec();
-        let acts = self.agent.act_batch(&obs, Mode::Explore)?;
+        let acts = self
+            .agent
+            .act_batch(&obs, Mode::Explore, self.replay.inserted())?;
         let actions: Vec<Vec<f64>> = acts.iter().map(|a| a.action.clone()).collect();
         let steps = self.envs.step(&actions)?;
         for (i, ((act, step), obs)) in acts.into_iter().zip(steps).zip(obs).enumerate() {
@@ -251,7 +265,7 @@ impl Trainer {
             self.episode_return[i] += s.reward;
             self.episode_success[i] |= s.success;
             let ended = s.terminated || s.truncated;
-            self.agent.observe(&Transition {
+            self.replay.push(&Transition {
                 obs,
                 action: act.action,
                 reward: s.reward,
@@ -280,10 +294,10 @@ impl Trainer {
             self.envs
                 .reseed(boundary_seed(self.config.run.seed, self.state.env_steps))?;
         }
-        if self.agent.ready_to_update() {
+        if self.agent.ready_to_update(&self.replay) {
             self.state.update_credit += self.config.agent.updates_per_step * self.envs.len() as f64;
             while self.state.update_credit >= 1.0 {
-                let m = self.agent.update(self.agent.env_steps())?;
+                let m = self.agent.update(&self.replay, self.replay.inserted())?;
                 window.add(&m);
                 self.state.update_credit -= 1.0;
             }
@@ -298,12 +312,7 @@ mod tests {
 
     #[test]
     fn a_checkpoint_cut_short_between_its_two_files_still_resumes() {
-        let config = RunConfig::parse(
-            "[env]\ntask = \"point-reach\"\n[agent]\nalgorithm = \"sac\"\nactor_hidden = [8]\ncritic_hidden = [8]\n",
-            Path::new("test.toml"),
-        )
-        .unwrap();
-        let agent = Agent::new(&config.agent, 4, 2, Vec::new(), tch::Device::Cpu, 0).unwrap();
+        // The pair read back belongs to an agent checkpoint taken at step 0.
         let state = |env_steps| TrainerState {
             env_steps,
             ..TrainerState::default()
@@ -314,10 +323,10 @@ mod tests {
         };
         // The old pair's counters beside the new agent checkpoint: refused.
         write(TRAINER_STATE, &state(500));
-        let err = read_state(dir.path(), &agent).unwrap_err();
+        let err = read_state(dir.path(), 0).unwrap_err();
         assert!(format!("{err:#}").contains("does not belong"), "{err:#}");
         // With the new counters not yet moved into place: those.
         write("trainer.next.json", &state(0));
-        assert_eq!(read_state(dir.path(), &agent).unwrap(), state(0));
+        assert_eq!(read_state(dir.path(), 0).unwrap(), state(0));
     }
 }

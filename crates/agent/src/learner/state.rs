@@ -1,4 +1,8 @@
-//! The agent's state dict: which of [`Agent`]'s tensors and counters a full checkpoint holds.
+//! The state dict of a full checkpoint: which of [`Agent`]'s tensors and counters it holds,
+//! and what of the [`ReplayBuffer`] beside it (always its count of inserted transitions,
+//! saved as the manifest's `env_steps`; its rows when asked, as `replay.*` tensors).
+//! The layout is that of format version 1 ([`FORMAT_VERSION`]), which existing run folders
+//! hold: changing what goes in here means a new format version.
 
 use std::collections::HashMap;
 use std::path::Path;
@@ -12,6 +16,7 @@ use crate::checkpoint::{
     adam_tensors, export_actor_file, f32_bytes, named_mut_actor, owned, read_file, write_file,
 };
 use crate::error::{AgentError, Result};
+use crate::replay::ReplayBuffer;
 use crate::rng::RngState;
 
 fn architecture(cfg: &AgentConfig) -> (Vec<usize>, Vec<usize>, usize) {
@@ -23,9 +28,16 @@ fn architecture(cfg: &AgentConfig) -> (Vec<usize>, Vec<usize>, usize) {
 }
 
 impl Agent {
-    /// Writes a full checkpoint; `include_replay` also stores the replay buffer, which
+    /// Writes a full checkpoint of this agent and the env step count of `replay` (the
+    /// transitions it has taken in); `include_replay` also stores `replay`'s rows, which
     /// makes the resumed run continue exactly.
-    pub fn save_checkpoint(&self, path: &Path, include_replay: bool) -> Result<()> {
+    pub fn save_checkpoint(
+        &self,
+        path: &Path,
+        replay: &ReplayBuffer,
+        include_replay: bool,
+    ) -> Result<()> {
+        self.check_replay(replay)?;
         let mut tensors = actor_tensors(&self.actor)?;
         for (n, t) in self
             .critics
@@ -39,8 +51,8 @@ impl Agent {
         adam_tensors("adam.actor", &self.actor_opt, &mut tensors)?;
         adam_tensors("adam.critic", &self.critic_opt, &mut tensors)?;
         adam_tensors("adam.alpha", &self.alpha_opt, &mut tensors)?;
-        let replay = if include_replay {
-            for (name, col, width) in self.replay.columns() {
+        let replay_rows = if include_replay {
+            for (name, col, width) in replay.columns() {
                 let rows = col.len() / width.max(1);
                 tensors.push((
                     format!("replay.{name}"),
@@ -50,7 +62,7 @@ impl Agent {
                     },
                 ));
             }
-            Some((self.replay.len(), self.replay.cursor()))
+            Some((replay.len(), replay.cursor()))
         } else {
             None
         };
@@ -66,7 +78,7 @@ impl Agent {
                 seed: self.seed,
                 sources: self.source_names(),
                 updates: self.updates,
-                env_steps: self.env_steps,
+                env_steps: replay.inserted(),
                 adam_steps: [
                     self.actor_opt.step,
                     self.critic_opt.step,
@@ -74,15 +86,18 @@ impl Agent {
                 ],
                 update_rng: RngState::of(update_rng),
                 act_rng: RngState::of(act_rng),
-                replay,
+                replay: replay_rows,
             }),
         };
         write_file(path, &tensors, &manifest)
     }
 
     /// Restores a full checkpoint into this agent (built with the same config, sizes and
-    /// sources). Nothing is changed unless everything matches.
-    pub fn load_checkpoint(&mut self, path: &Path) -> Result<()> {
+    /// sources) and `replay`: its count of inserted transitions always, its rows when the
+    /// checkpoint has them (otherwise it keeps what it holds). Nothing is changed unless
+    /// everything matches.
+    pub fn load_checkpoint(&mut self, path: &Path, replay: &mut ReplayBuffer) -> Result<()> {
+        self.check_replay(replay)?;
         let f = read_file(path, CHECKPOINT_FORMAT)?;
         if f.manifest.format != CHECKPOINT_FORMAT {
             return Err(f.mismatch(format!(
@@ -126,12 +141,21 @@ impl Agent {
             restore_rng(&state.update_rng)?,
             restore_rng(&state.act_rng)?,
         );
-        // Validate everything before touching any tensor.
-        let mut replay = self.replay.clone();
+        // Validate everything before touching any tensor, the replay's rows included.
+        let mut restored = None;
         if let Some((len, cursor)) = state.replay {
+            let mut from_file = ReplayBuffer::new(
+                replay.capacity(),
+                self.obs_dim,
+                self.act_dim,
+                self.sources.len(),
+            );
             let st = f.tensors();
-            let widths: Vec<(&str, usize)> =
-                replay.columns().iter().map(|(n, _, w)| (*n, *w)).collect();
+            let widths: Vec<(&str, usize)> = from_file
+                .columns()
+                .iter()
+                .map(|(n, _, w)| (*n, *w))
+                .collect();
             let mut cols = HashMap::new();
             for (name, width) in widths {
                 let key = format!("replay.{name}");
@@ -144,9 +168,10 @@ impl Agent {
                     f.values(&st, &key, &[rows as i64, width as i64])?,
                 );
             }
-            replay
+            from_file
                 .restore(len, cursor, |n| cols.remove(n))
                 .map_err(|m| f.mismatch(m))?;
+            restored = Some(from_file);
         }
         let mut named = named_mut_actor(&mut self.actor);
         let critic_names: Vec<String> = self
@@ -172,13 +197,13 @@ impl Agent {
         self.critic_opt.step = state.adam_steps[1];
         self.alpha_opt.step = state.adam_steps[2];
         self.updates = state.updates;
-        self.env_steps = state.env_steps;
         self.update_rng = update_rng;
         self.act_rng = act_rng;
         self.seed = state.seed;
-        if state.replay.is_some() {
-            self.replay = replay;
+        if let Some(rows) = restored {
+            *replay = rows;
         }
+        replay.restore_inserted(state.env_steps);
         Ok(())
     }
 

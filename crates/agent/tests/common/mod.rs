@@ -1,6 +1,6 @@
 //! Shared helpers for the agent's integration tests: small networks on PointReach.
 
-use iob_agent::{Agent, ScriptedSource, SourcePolicy, Transition};
+use iob_agent::{Agent, ReplayBuffer, ScriptedSource, SourcePolicy, Transition};
 use iob_config::{AgentConfig, Algorithm};
 use iob_env::{Environment, PointReach};
 use tch::Device;
@@ -51,30 +51,39 @@ pub fn agent(cfg: &AgentConfig, seed: u64) -> Agent {
     Agent::new(cfg, 4, 2, sources_for(cfg.algorithm), Device::Cpu, seed).unwrap()
 }
 
-/// Collects `steps` exploratory PointReach transitions into the agent's replay.
-pub fn fill(agent: &mut Agent, steps: usize, seed: u64) {
+/// Collects `steps` PointReach transitions explored by `agent` into `replay`; returns them.
+pub fn fill(
+    agent: &mut Agent,
+    replay: &mut ReplayBuffer,
+    steps: usize,
+    seed: u64,
+) -> Vec<Transition> {
+    let mut stored = Vec::with_capacity(steps);
     let mut env = PointReach::new(seed);
     let mut obs = env.reset().unwrap();
     for _ in 0..steps {
-        let act = agent.act(&obs, iob_agent::Mode::Explore).unwrap();
+        let act = agent
+            .act(&obs, iob_agent::Mode::Explore, replay.inserted())
+            .unwrap();
         let step = env.step(&act.action).unwrap();
         let ended = step.truncated || step.terminated;
-        agent
-            .observe(&Transition {
-                obs: obs.clone(),
-                action: act.action,
-                reward: step.reward,
-                next_obs: step.obs.clone(),
-                terminated: step.terminated,
-                truncated: step.truncated,
-                source_mean: act.source_mean,
-                source_log_std: act.source_log_std,
-            })
-            .unwrap();
+        let t = Transition {
+            obs: obs.clone(),
+            action: act.action,
+            reward: step.reward,
+            next_obs: step.obs.clone(),
+            terminated: step.terminated,
+            truncated: step.truncated,
+            source_mean: act.source_mean,
+            source_log_std: act.source_log_std,
+        };
+        replay.push(&t).unwrap();
+        stored.push(t);
         obs = if ended {
             env.reset().unwrap()
         } else {
             step.obs
         };
     }
+    stored
 }

@@ -3,7 +3,6 @@
 use std::path::Path;
 
 use anyhow::Result;
-use iob_agent::Agent;
 use serde::{Deserialize, Serialize};
 
 use super::exactly_once::Delivered;
@@ -39,16 +38,15 @@ impl Counters for LearnerCounters {
     }
 }
 
-/// The counters that belong to the agent checkpoint just loaded from `dir`.
-pub(super) fn read_counters(dir: &Path, agent: &Agent) -> Result<LearnerCounters> {
+/// The counters that belong to the agent checkpoint just loaded from `dir`, which was
+/// taken at env step `env_steps` after `updates` updates.
+pub(super) fn read_counters(dir: &Path, env_steps: u64, updates: u64) -> Result<LearnerCounters> {
     read_checkpoint_state(dir, LEARNER_STATE, |c: &LearnerCounters| {
         anyhow::ensure!(
-            c.env_steps == agent.env_steps() && c.updates == agent.updates(),
-            "step {}, update {} there, but step {}, update {} in the checkpoint",
+            c.env_steps == env_steps && c.updates == updates,
+            "step {}, update {} there, but step {env_steps}, update {updates} in the checkpoint",
             c.env_steps,
             c.updates,
-            agent.env_steps(),
-            agent.updates()
         );
         Ok(())
     })
@@ -56,23 +54,12 @@ pub(super) fn read_counters(dir: &Path, agent: &Agent) -> Result<LearnerCounters
 
 #[cfg(test)]
 mod tests {
-    use iob_config::RunConfig;
-
     use super::super::exactly_once::batch;
     use super::*;
-    use crate::envs::make_env;
 
     #[test]
     fn a_checkpoint_cut_short_resumes_with_the_counters_it_had_yet_to_move() {
-        let config = RunConfig::parse(
-            "[env]\ntask = \"point-reach\"\n[agent]\nalgorithm = \"sac\"\nactor_hidden = [4]\ncritic_hidden = [4]\n",
-            Path::new("t.toml"),
-        )
-        .unwrap();
-        let env = make_env("point-reach").unwrap();
-        let device = iob_agent::parse_device("cpu").unwrap();
-        let (obs, act) = (env.obs_dim(), env.action_dim());
-        let agent = Agent::new(&config.agent, obs, act, Vec::new(), device, 0).unwrap();
+        // The pair read back belongs to an agent checkpoint taken at step 0, update 0.
         let counters = |env_steps| LearnerCounters {
             env_steps,
             updates: 0,
@@ -89,11 +76,11 @@ mod tests {
         };
         // The old pair's counters beside the new agent checkpoint: refused.
         write(LEARNER_STATE, &counters(500));
-        let err = read_counters(dir.path(), &agent).unwrap_err();
+        let err = read_counters(dir.path(), 0, 0).unwrap_err();
         assert!(format!("{err:#}").contains("does not belong"), "{err:#}");
         // With the new counters not yet moved into place: those.
         write("learner.next.json", &counters(0));
-        assert_eq!(read_counters(dir.path(), &agent).unwrap(), counters(0));
+        assert_eq!(read_counters(dir.path(), 0, 0).unwrap(), counters(0));
     }
 
     #[test]

@@ -1,9 +1,10 @@
-//! The learner role (`iob learner`): owns the replay buffer and the gradient updates (the
-//! [`Agent`]), and serves the actors.
+//! The learner process (`iob learner`): the replay role (a [`ReplayBuffer`] that the
+//! actors' batches go into) and the learner role (the [`Agent`]: networks, optimisers,
+//! updates sampled from that replay) side by side, serving the actors.
 //!
 //! * Transitions arrive as validated [`TransitionBatch`]es, over iceoryx2 shared memory or
 //!   gRPC (`distributed.transport`); registration and status always go over gRPC. A batch
-//!   enters replay whole or not at all.
+//!   enters replay whole or not at all, in the f32 the wire carries.
 //! * The [`RateLimiter`] keeps updates per env step at `agent.updates_per_step` (the ratio
 //!   `iob train` keeps):
 //!   the learner waits for data when ahead, and stops draining the transport when behind,
@@ -34,7 +35,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
-use iob_agent::{Agent, Transition};
+use iob_agent::{Agent, ReplayBuffer, TransitionRows};
 use iob_config::RunConfig;
 use iob_env::Environment;
 use iob_proto::v1;
@@ -130,6 +131,9 @@ struct Learner {
     config: RunConfig,
     run: RunDir,
     agent: Agent,
+    /// What the actors' batches go into and the updates sample from; its insert count is
+    /// the env step.
+    replay: ReplayBuffer,
     /// Evaluation, checkpoints and the end of the run.
     end: RunEnd,
     counters: LearnerCounters,
@@ -174,6 +178,7 @@ impl Learner {
             config.run.seed,
         )
         .context("cannot build the agent")?;
+        let mut replay = agent.new_replay();
         let d = &config.distributed;
         let mut counters = LearnerCounters {
             env_steps: 0,
@@ -188,9 +193,9 @@ impl Learner {
         let mut resumed_from = None;
         if let Some(path) = &checkpoint {
             agent
-                .load_checkpoint(path)
+                .load_checkpoint(path, &mut replay)
                 .with_context(|| format!("cannot resume from {}", path.display()))?;
-            counters = read_counters(&run.checkpoints(), &agent)?;
+            counters = read_counters(&run.checkpoints(), replay.inserted(), agent.updates())?;
             counters.limiter = counters.limiter.clone().with_settings_of(&config);
             resumed_from = Some(counters.env_steps);
             // Rows logged after the checkpoint would otherwise appear twice.
@@ -219,7 +224,7 @@ impl Learner {
         *shared.snapshot.lock().unwrap_or_else(|p| p.into_inner()) = v1::StatusReply {
             env_steps: counters.env_steps,
             updates: agent.updates(),
-            replay_size: agent.replay().len() as u64,
+            replay_size: replay.len() as u64,
             weights_version: counters.weights_version,
             episodes: counters.episodes,
             duplicates_dropped: counters.duplicates_dropped,
@@ -261,6 +266,7 @@ impl Learner {
             config,
             run,
             agent,
+            replay,
             end,
             counters,
             shared,
@@ -281,14 +287,18 @@ impl Learner {
     /// Whether the rate limiter allows an update and replay can serve one (a learner
     /// resumed without its replay refills it first); never when ingesting only.
     fn may_update(&self) -> bool {
-        !self.ingest_only && self.counters.limiter.can_update() && self.agent.ready_to_update()
+        !self.ingest_only
+            && self.counters.limiter.can_update()
+            && self.agent.ready_to_update(&self.replay)
     }
 
     /// Whether the rate limiter lets `n` more env steps in; always while replay cannot
     /// serve an update yet, or a learner resumed behind its ratio would wait forever;
     /// always when ingesting only.
     fn may_insert(&self, n: usize) -> bool {
-        self.ingest_only || !self.agent.ready_to_update() || self.counters.limiter.can_insert(n)
+        self.ingest_only
+            || !self.agent.ready_to_update(&self.replay)
+            || self.counters.limiter.can_insert(n)
     }
 
     /// The next validated batch, waiting up to `wait`.
@@ -306,26 +316,20 @@ impl Learner {
             tracing::debug!(actor = %batch.actor_id, instance = batch.instance, seq = batch.seq, "dropped a batch sent again");
             return Ok(());
         }
-        let s = batch.shape;
-        let (o, a, src) = (s.obs_dim, s.action_dim, s.num_sources * s.action_dim);
-        let to64 = |v: &[f32]| v.iter().map(|&x| f64::from(x)).collect::<Vec<_>>();
-        for i in 0..batch.count {
-            self.agent.observe(&Transition {
-                obs: to64(&batch.obs[i * o..(i + 1) * o]),
-                action: to64(&batch.actions[i * a..(i + 1) * a]),
-                reward: f64::from(batch.rewards[i]),
-                next_obs: to64(&batch.next_obs[i * o..(i + 1) * o]),
-                terminated: batch.terminated[i],
-                truncated: batch.truncated[i],
-                source_mean: batch.source_mean[i * src..(i + 1) * src].to_vec(),
-                source_log_std: batch.source_log_std[i * src..(i + 1) * src].to_vec(),
-            })?;
-            // Update credit as the trainer gives it: only once updates may start.
-            if self.agent.ready_to_update() {
-                self.counters.limiter.inserted(1);
-            }
-        }
-        self.counters.env_steps = self.agent.env_steps();
+        let before = (self.replay.len(), self.replay.inserted());
+        self.replay.push_rows(&TransitionRows {
+            obs: &batch.obs,
+            actions: &batch.actions,
+            rewards: &batch.rewards,
+            next_obs: &batch.next_obs,
+            terminated: &batch.terminated,
+            truncated: &batch.truncated,
+            source_mean: &batch.source_mean,
+            source_log_std: &batch.source_log_std,
+        })?;
+        let credit = update_credit(&self.agent, &self.replay, before, batch.count);
+        self.counters.limiter.inserted(credit);
+        self.counters.env_steps = self.replay.inserted();
         let index = self
             .shared
             .actors()
@@ -368,7 +372,7 @@ impl Learner {
             env_steps: c.env_steps,
             updates: self.agent.updates(),
             updates_per_env_step: c.limiter.ratio(),
-            replay_size: self.agent.replay().len() as u64,
+            replay_size: self.replay.len() as u64,
             weights_version: c.weights_version,
             episodes: c.episodes,
             has_eval: c.eval.last_eval.is_some(),
@@ -461,7 +465,7 @@ impl Learner {
             // Update, as far as the data allows.
             let mut n = 0;
             while n < UPDATE_CHUNK && self.may_update() {
-                let m = self.agent.update(self.agent.env_steps())?;
+                let m = self.agent.update(&self.replay, self.replay.inserted())?;
                 if !m.guidance_fractions.is_empty() {
                     self.guidance.clone_from(&m.guidance_fractions);
                 }
@@ -502,6 +506,7 @@ impl Learner {
         };
         let run = self.end.finish(
             &mut self.agent,
+            &self.replay,
             &mut self.counters,
             &mut logs.eval,
             &outcome,
@@ -596,6 +601,67 @@ impl Learner {
     /// leaves a pair that `--resume` can use.
     fn checkpoint(&mut self) -> Result<()> {
         self.counters.updates = self.agent.updates();
-        self.end.checkpoint(&self.agent, &self.counters)
+        self.end
+            .checkpoint(&self.agent, &self.replay, &self.counters)
+    }
+}
+
+/// The update credit of `rows` transitions just pushed into `replay`, which held
+/// `(len, inserted)` = `before`: as the trainer gives it, one per transition that landed
+/// with updates allowed, each judged as it landed (a batch can end the random phase).
+fn update_credit(agent: &Agent, replay: &ReplayBuffer, before: (usize, u64), rows: usize) -> u64 {
+    let (stored, inserted) = before;
+    let landed_ready = (1..=rows).filter(|&k| {
+        let stored_then = (stored + k).min(replay.capacity());
+        agent.ready_with(stored_then, inserted + k as u64)
+    });
+    landed_ready.count() as u64
+}
+
+#[cfg(test)]
+mod tests {
+    use iob_agent::Transition;
+    use iob_config::AgentConfig;
+
+    use super::*;
+
+    #[test]
+    fn a_batch_is_credited_as_its_rows_would_be_one_by_one() {
+        // Updates may start at 40 inserted transitions, 16 stored; the ring holds 32.
+        let cfg = AgentConfig {
+            algorithm: iob_config::Algorithm::Sac,
+            actor_hidden: vec![4],
+            critic_hidden: vec![4],
+            batch_size: 16,
+            random_steps: 40,
+            replay_capacity: 32,
+            ..AgentConfig::default()
+        };
+        let agent = Agent::new(&cfg, 2, 1, Vec::new(), tch::Device::Cpu, 0).unwrap();
+        let t = Transition {
+            obs: vec![0.0; 2],
+            action: vec![0.0],
+            reward: 0.0,
+            next_obs: vec![0.0; 2],
+            terminated: false,
+            truncated: false,
+            source_mean: Vec::new(),
+            source_log_std: Vec::new(),
+        };
+        let (mut one_by_one, mut batched) = (agent.new_replay(), agent.new_replay());
+        // Batches before, across and after the end of the random phase.
+        for rows in [7, 30, 1, 9, 25] {
+            let mut expected = 0;
+            for _ in 0..rows {
+                one_by_one.push(&t).unwrap();
+                expected += u64::from(agent.ready_to_update(&one_by_one));
+            }
+            let before = (batched.len(), batched.inserted());
+            for _ in 0..rows {
+                batched.push(&t).unwrap();
+            }
+            let credit = update_credit(&agent, &batched, before, rows);
+            assert_eq!(credit, expected, "batch of {rows} after {before:?}");
+        }
     }
 }
