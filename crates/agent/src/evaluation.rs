@@ -1,12 +1,21 @@
 //! Evaluation of the trained policy: deterministic episodes (the tanh of the actor's mean,
 //! no exploration, no guidance), scored by the task's success signal and by return. The
-//! trainer and the learner of `iob-runtime` both evaluate through [`evaluate`].
+//! trainer and the learner of `iob-runtime` both evaluate through [`evaluate`], either on
+//! the live [`Agent`] or on an [`EvalActor`], a copy of its actor alone loaded from
+//! [`Weights`], which an evaluator thread can own; both give the same actions, float for
+//! float.
 
+use iob_config::AgentConfig;
 use iob_env::Environment;
+use tch::{Device, Tensor};
 
 use crate::behavior::Mode;
-use crate::error::Result;
+use crate::error::{AgentError, Result};
+use crate::host::to_vec;
 use crate::learner::Agent;
+use crate::nets::Actor;
+use crate::rng::{rng_for, stream};
+use crate::weights::Weights;
 
 /// Deterministic-policy evaluation: success = the task's success signal at any step.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -15,20 +24,94 @@ pub struct EvalResult {
     pub mean_return: f64,
 }
 
-/// Runs `episodes` deterministic episodes on `env`.
-pub fn evaluate<E: Environment>(
-    agent: &mut Agent,
-    env: &mut E,
-    episodes: usize,
-) -> Result<EvalResult> {
+/// Whatever gives the evaluation action, `tanh(mean)` of the target policy, at one state.
+pub trait DeterministicPolicy {
+    fn deterministic_action(&mut self, obs: &[f64]) -> Result<Vec<f64>>;
+}
+
+impl DeterministicPolicy for Agent {
+    fn deterministic_action(&mut self, obs: &[f64]) -> Result<Vec<f64>> {
+        // The env step gates exploration only: any will do for the deterministic policy.
+        Ok(self.act(obs, Mode::Deterministic, 0)?.action)
+    }
+}
+
+/// The target policy's actor network alone, for evaluating away from the learner: it
+/// loads the actor part of broadcast [`Weights`] and acts `tanh(mean)`, computed as
+/// [`Agent`] computes it (one f32 forward of the same network on the same device).
+pub struct EvalActor {
+    actor: Actor,
+    obs_dim: usize,
+    device: Device,
+    /// Update count of the weights last loaded (`None`: still the initialisation).
+    version: Option<u64>,
+}
+
+impl EvalActor {
+    /// An actor of the shape `cfg` gives; its initial weights are those of an agent
+    /// seeded with 0 until [`Self::load_weights`] replaces them.
+    pub fn new(cfg: &AgentConfig, obs_dim: usize, act_dim: usize, device: Device) -> Self {
+        let actor = Actor::new(
+            obs_dim,
+            act_dim,
+            &cfg.actor_hidden,
+            (cfg.log_std_min, cfg.log_std_max),
+            &mut rng_for(0, stream::INIT),
+            device,
+        );
+        Self {
+            actor,
+            obs_dim,
+            device,
+            version: None,
+        }
+    }
+
+    /// Replaces the actor with the one in `weights` (other entries are ignored); refuses
+    /// weights of another shape, leaving the actor as it was.
+    pub fn load_weights(&mut self, weights: &Weights) -> Result<()> {
+        weights.load_actor(&mut self.actor)?;
+        self.version = Some(weights.version);
+        Ok(())
+    }
+
+    /// The version of the weights last loaded.
+    pub fn version(&self) -> Option<u64> {
+        self.version
+    }
+}
+
+impl DeterministicPolicy for EvalActor {
+    fn deterministic_action(&mut self, obs: &[f64]) -> Result<Vec<f64>> {
+        if obs.len() != self.obs_dim {
+            return Err(AgentError::Invalid(format!(
+                "observations must have {} values each, got {}",
+                self.obs_dim,
+                obs.len()
+            )));
+        }
+        let flat: Vec<f32> = obs.iter().map(|&x| x as f32).collect();
+        let x = Tensor::from_slice(&flat)
+            .view([1, self.obs_dim as i64])
+            .to_device(self.device);
+        let pi = tch::no_grad(|| self.actor.forward(&x));
+        Ok(to_vec(&pi.mode())?.into_iter().map(f64::from).collect())
+    }
+}
+
+/// Runs `episodes` deterministic episodes of `policy` on `env`.
+pub fn evaluate<P, E>(policy: &mut P, env: &mut E, episodes: usize) -> Result<EvalResult>
+where
+    P: DeterministicPolicy + ?Sized,
+    E: Environment + ?Sized,
+{
     let (mut successes, mut total) = (0usize, 0.0);
     for _ in 0..episodes {
         let mut obs = env.reset()?;
         let mut success = false;
         loop {
-            // The env step gates exploration only: any will do for the deterministic policy.
-            let act = agent.act(&obs, Mode::Deterministic, 0)?;
-            let step = env.step(&act.action)?;
+            let action = policy.deterministic_action(&obs)?;
+            let step = env.step(&action)?;
             total += step.reward;
             success |= step.success;
             obs = step.obs;
@@ -43,4 +126,60 @@ pub fn evaluate<E: Environment>(
         success_rate: successes as f64 / n,
         mean_return: total / n,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use iob_env::PointReach;
+
+    use super::*;
+
+    fn config() -> AgentConfig {
+        AgentConfig {
+            algorithm: iob_config::Algorithm::Sac,
+            actor_hidden: vec![16, 16],
+            critic_hidden: vec![16],
+            ..AgentConfig::default()
+        }
+    }
+
+    #[test]
+    fn an_eval_actor_acts_and_evaluates_exactly_as_the_agent_it_was_loaded_from() {
+        let cfg = config();
+        let mut agent = Agent::new(&cfg, 4, 2, Vec::new(), Device::Cpu, 7).unwrap();
+        let mut copy = EvalActor::new(&cfg, 4, 2, Device::Cpu);
+        copy.load_weights(&agent.actor_weights().unwrap()).unwrap();
+        assert_eq!(copy.version(), Some(0));
+        for obs in [[0.1, -0.2, 0.3, 0.4], [1.0, 0.5, -0.7, 0.0]] {
+            assert_eq!(
+                agent.deterministic_action(&obs).unwrap(),
+                copy.deterministic_action(&obs).unwrap()
+            );
+        }
+        let (mut env_a, mut env_b) = (PointReach::new(3), PointReach::new(3));
+        let a = evaluate(&mut agent, &mut env_a, 3).unwrap();
+        let b = evaluate(&mut copy, &mut env_b, 3).unwrap();
+        assert_eq!(a.mean_return.to_bits(), b.mean_return.to_bits());
+        assert_eq!(a.success_rate, b.success_rate);
+    }
+
+    #[test]
+    fn an_eval_actor_refuses_weights_of_another_shape() {
+        let cfg = config();
+        let agent = Agent::new(&cfg, 4, 2, Vec::new(), Device::Cpu, 7).unwrap();
+        let mut wider = EvalActor::new(
+            &AgentConfig {
+                actor_hidden: vec![32, 16],
+                ..cfg
+            },
+            4,
+            2,
+            Device::Cpu,
+        );
+        let err = wider
+            .load_weights(&agent.actor_weights().unwrap())
+            .unwrap_err();
+        assert!(err.to_string().contains("shape"), "{err}");
+        assert_eq!(wider.version(), None);
+    }
 }

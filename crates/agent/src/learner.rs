@@ -406,6 +406,11 @@ impl Agent {
         Weights::collect(self.updates, &named)
     }
 
+    /// The actor's weights alone (what an evaluator needs), versioned by the update count.
+    pub fn actor_weights(&self) -> Result<Weights> {
+        Weights::collect(self.updates, &self.actor.named_params())
+    }
+
     /// Overwrites actor (and critics, α where present) with broadcast weights.
     pub fn load_weights(&mut self, weights: &Weights) -> Result<()> {
         let mut alpha = self.alpha();

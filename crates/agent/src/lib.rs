@@ -27,7 +27,8 @@
 //!   [`Transition`]s from environments and f32 [`TransitionRows`] from the wire go in.
 //! * [`adam`], [`checkpoint`], [`weights`]: optimiser state, exact resume, broadcasts.
 //! * [`distill`]: behaviour cloning of an expert into an actor (`iob sources distill`).
-//! * [`evaluation`]: deterministic-policy evaluation (success rate, mean return).
+//! * [`evaluation`]: deterministic-policy evaluation (success rate, mean return), of the
+//!   [`Agent`] or of an [`EvalActor`] loaded from its [`Weights`].
 //! * [`bench`]: `iob bench learner`.
 //!
 //! SAC is IOB without sources; CUP is IOB with ε = 0 (no behaviour transfer).
@@ -58,7 +59,7 @@ pub use checkpoint::{Manifest, read_manifest};
 pub use device::{parse_device, set_threads};
 pub use distill::{Demonstrations, DistillOptions, Distilled, distill, mean_log_likelihood};
 pub use error::{AgentError, Result};
-pub use evaluation::{EvalResult, evaluate};
+pub use evaluation::{DeterministicPolicy, EvalActor, EvalResult, evaluate};
 pub use guidance::Precision;
 pub use learner::{Agent, UpdateMetrics};
 pub use replay::{ReplayBuffer, Transition, TransitionRows};

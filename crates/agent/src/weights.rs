@@ -75,6 +75,17 @@ impl Weights {
         Ok(())
     }
 
+    /// Loads the actor alone (what an evaluator needs), ignoring any other entries. Checks
+    /// every shape before anything is overwritten.
+    pub(crate) fn load_actor(&self, actor: &mut Actor) -> Result<()> {
+        let mut actor_named = named_mut(actor_names(actor), actor_params_mut(actor));
+        // Validate first, so a refused blob leaves the network untouched.
+        for (name, t) in &mut actor_named {
+            check_entry(self, name, t)?;
+        }
+        self.copy_into(actor_named)
+    }
+
     /// Loads the actor, and the critics and α where present (`has_critics` says which).
     /// Checks every shape before anything is overwritten.
     pub(crate) fn load_into(
@@ -84,13 +95,8 @@ impl Weights {
         alpha: &mut f64,
         has_critics: &mut bool,
     ) -> Result<()> {
-        let mut actor_named = named_mut(actor_names(actor), actor_params_mut(actor));
         let critic_present = self.get("critic.first.w_state").is_some();
-        // Validate first, so a refused blob leaves the networks untouched.
-        for (name, t) in &mut actor_named {
-            check_entry(self, name, t)?;
-        }
-        self.copy_into(actor_named)?;
+        self.load_actor(actor)?;
         if let (true, Some(c)) = (critic_present, critics) {
             let names: Vec<String> = c
                 .named_params("critic")

@@ -49,8 +49,28 @@ pub struct RunSection {
     pub threads: usize,
     /// Stop `iob train` at the first evaluation whose success rate reaches this, in (0, 1]
     /// (unset: train for the whole budget). The summary says `stopped_at_success`. The
-    /// distributed learner does not stop early.
+    /// distributed learner does not stop early. When set, the trainer waits for each
+    /// evaluation's result before it trains on (also with `evaluator = "thread"`), so that
+    /// the step it stops at does not depend on how fast the evaluation ran.
     pub stop_at_success: Option<f64>,
+    /// Where evaluations run (see [`EvaluatorMode`]); either way `eval.csv`, the summary and
+    /// checkpoints are the same, byte for byte.
+    pub evaluator: EvaluatorMode,
+}
+
+/// Where the trainer and the learner run their evaluations.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum EvaluatorMode {
+    /// On an evaluator thread with its own environment and a copy of the actor taken at
+    /// the evaluated step: training goes on meanwhile. Checkpoints and the end of the run
+    /// wait for the evaluations submitted before them, so that the evaluation record saved
+    /// with a checkpoint is complete.
+    #[default]
+    Thread,
+    /// In the training loop, which waits for each evaluation (updates, and through
+    /// backpressure the actors, stall meanwhile).
+    Inline,
 }
 
 impl Default for RunSection {
@@ -68,6 +88,7 @@ impl Default for RunSection {
             device: "cpu".into(),
             threads: 0,
             stop_at_success: None,
+            evaluator: EvaluatorMode::Thread,
         }
     }
 }

@@ -388,6 +388,17 @@ mod tests {
     }
 
     #[test]
+    fn evaluations_run_on_a_thread_unless_inline_is_asked_for() {
+        use crate::EvaluatorMode;
+        assert_eq!(parse(SOURCES).unwrap().run.evaluator, EvaluatorMode::Thread);
+        let c = parse(&format!("{SOURCES}[run]\nevaluator = \"inline\"\n")).unwrap();
+        assert_eq!(c.run.evaluator, EvaluatorMode::Inline);
+        assert_eq!(parse(&c.to_toml()).unwrap(), c);
+        let err = parse(&format!("{SOURCES}[run]\nevaluator = \"process\"\n")).unwrap_err();
+        assert!(err.contains("evaluator"), "{err}");
+    }
+
+    #[test]
     fn deprecated_samples_per_insert_is_accepted_when_it_agrees() {
         // What the resolved config of every earlier run holds: both keys, equal.
         let both = "[agent]\nupdates_per_step = 1.0\n[distributed]\nsamples_per_insert = 1.0\n";

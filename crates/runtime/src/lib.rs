@@ -11,6 +11,7 @@
 //! * [`experiment`]: grids of methods × targets × seeds, each run a resumable `iob train`.
 //! * [`launch`]: one learner and N actors on this machine, supervised.
 //! * [`status`]: the learner's status as a table, JSON or a progress line.
+//! * [`evaluator`]: the evaluator role, on its own thread or inline.
 //! * [`metrics`]: what the trainer and the learner share (CSV rows, evaluation, seeds).
 //! * [`run_end`]: evaluations, checkpoints and the end of a run (final evaluation,
 //!   checkpoint, exported actor, summary), the same for the trainer and the learner.
@@ -20,6 +21,7 @@
 
 pub mod actor;
 pub mod envs;
+pub mod evaluator;
 pub mod experiment;
 pub mod launch;
 pub mod learner;

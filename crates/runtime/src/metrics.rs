@@ -1,11 +1,10 @@
 //! Pieces the single-process trainer and the distributed learner share, so that both log,
 //! evaluate and summarise a run the same way: the window of update metrics behind each
 //! `updates.csv` row, the evaluation bookkeeping behind `eval.csv` and the summary, the
-//! evaluation seeds, and the progress bar.
+//! environment seeds, and the progress bar.
 
 use anyhow::Result;
-use iob_agent::{Agent, EvalResult, UpdateMetrics, evaluate};
-use iob_env::Environment;
+use iob_agent::{Agent, EvalResult, UpdateMetrics};
 use serde::{Deserialize, Serialize};
 
 use crate::run_dir::CsvLog;
@@ -63,20 +62,10 @@ pub struct EvalRecord {
 }
 
 impl EvalRecord {
-    /// Runs `episodes` deterministic episodes at env step `t` on `env`, seeded from
-    /// `(seed, t)` so that an evaluation is reproducible, records it, and appends it to
-    /// `log`.
-    pub fn evaluate(
-        &mut self,
-        agent: &mut Agent,
-        env: &mut Box<dyn Environment>,
-        seed: u64,
-        t: u64,
-        episodes: usize,
-        log: &mut CsvLog,
-    ) -> Result<EvalResult> {
-        env.seed(boundary_seed(seed ^ 0xE7A1, t));
-        let r = evaluate(agent, env, episodes)?;
+    /// Records the evaluation `r` at env step `t` (first success, best, last) and appends it
+    /// to `log`, with a log line. Every evaluation of a run, inline or from the evaluator
+    /// thread, is recorded here, in the order of its env step.
+    pub fn record(&mut self, t: u64, r: EvalResult, log: &mut CsvLog) -> Result<()> {
         if r.success_rate > 0.0 && self.first_success_step.is_none() {
             self.first_success_step = Some(t);
         }
@@ -96,7 +85,7 @@ impl EvalRecord {
             mean_return = r.mean_return,
             "evaluation"
         );
-        Ok(r)
+        Ok(())
     }
 }
 

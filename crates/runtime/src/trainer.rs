@@ -4,6 +4,9 @@
 //!
 //! The trainer owns the [`ReplayBuffer`] beside the [`Agent`]: each step's f64 transitions
 //! go into it (converted to f32 there, once), and every update samples from it.
+//! Evaluations go to the evaluator ([`crate::evaluator`], on its own thread by default),
+//! and their results are recorded as they come back; a checkpoint waits for those asked for
+//! before it, and with `run.stop_at_success` every evaluation is waited for.
 //!
 //! Resume is exact: checkpoints are taken only when every environment is at the start of an
 //! episode, and at each such boundary the environments are reseeded from `(seed, step)`, so
@@ -134,7 +137,7 @@ impl Trainer {
             run.rewind_metrics(state.env_steps)?;
         }
         let envs = VecEnv::new(envs, boundary_seed(config.run.seed, state.env_steps))?;
-        let end = RunEnd::new(&config, &run, make_env(&config.env.task)?, TRAINER_STATE);
+        let end = RunEnd::new(&config, &run, make_env(&config.env.task)?, TRAINER_STATE)?;
         let candidate_names = candidate_columns(&agent);
         Ok(Self {
             episode_steps: vec![0; n],
@@ -162,7 +165,6 @@ impl Trainer {
         let total = cfg.run.total_env_steps;
         let progress = progress_bar(options.progress, total, self.state.env_steps);
         let mut update_log = self.run.metrics_log("updates")?;
-        let mut eval_log = self.run.metrics_log("eval")?;
         let mut episode_log = self.run.metrics_log("episodes")?;
         let mut window = MetricsWindow::default();
         let started = Instant::now();
@@ -182,9 +184,12 @@ impl Trainer {
             if cfg.run.eval_every > 0
                 && t / cfg.run.eval_every > (t - self.envs.len() as u64) / cfg.run.eval_every
             {
-                let r =
-                    self.end
-                        .evaluate(&mut self.agent, &mut self.state.eval, t, &mut eval_log)?;
+                self.end.evaluate(&mut self.agent, t)?;
+            }
+            // With `run.stop_at_success` each evaluation is waited for, so that where the run
+            // stops does not depend on how fast the evaluator is.
+            let wait = cfg.run.stop_at_success.is_some();
+            if let Some((_, r)) = self.end.record_evaluations(&mut self.state.eval, wait)? {
                 progress.set_message(format!("success {:.2}", r.success_rate));
                 // Stops at once (the evaluated actor is the one exported), so the final
                 // checkpoint may fall mid-episode, as one at the end of the budget may.
@@ -213,7 +218,7 @@ impl Trainer {
             if at_boundary && next_checkpoint.is_some_and(|c| t >= c) {
                 // Crash-safe: a crash at any point leaves a pair `resume` can use.
                 self.end
-                    .checkpoint(&self.agent, &self.replay, &self.state)?;
+                    .checkpoint(&self.agent, &self.replay, &mut self.state)?;
                 next_checkpoint = next_multiple(t, cfg.run.checkpoint_every);
             }
             if stop.load(Ordering::SeqCst) && at_boundary {
@@ -230,20 +235,10 @@ impl Trainer {
             episodes: self.state.episodes,
             interrupted,
             stopped_at_success,
-            // No second eval.csv row for a step, even one recorded before a resume.
-            evaluated_now: self
-                .state
-                .eval
-                .last_eval
-                .is_some_and(|(t, _)| t == self.state.env_steps),
         };
-        let summary = self.end.finish(
-            &mut self.agent,
-            &self.replay,
-            &mut self.state,
-            &mut eval_log,
-            &outcome,
-        )?;
+        let summary = self
+            .end
+            .finish(&mut self.agent, &self.replay, &mut self.state, &outcome)?;
         self.run.write_summary(&summary)?;
         Ok(summary)
     }

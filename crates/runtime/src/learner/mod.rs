@@ -11,7 +11,8 @@
 //!   so that actors block through the transport's backpressure.
 //! * The [`WeightsBroadcaster`] publishes actor (and, for ε > 0, critic) weights every
 //!   `distributed.weights_every` updates.
-//! * Like `iob train` it evaluates on its own environment, writes the metrics CSVs,
+//! * Like `iob train` it evaluates on its own environment (on the evaluator thread with
+//!   `run.evaluator = "thread"`: updates go on meanwhile), writes the metrics CSVs,
 //!   checkpoints (with its counters, so `--resume` continues from them) and a summary.
 //! * Ctrl-C / SIGTERM stop it with a final checkpoint; it stops by itself after
 //!   `run.total_env_steps` (batches enter whole, so the count may end up to one batch
@@ -121,7 +122,6 @@ pub fn resume_learner(run_dir: &Path, options: &LearnerOptions) -> Result<Learne
 /// The learner's metrics files and the update metrics since the last row.
 struct Logs {
     updates: CsvLog,
-    eval: CsvLog,
     episodes: CsvLog,
     window: MetricsWindow,
     progress: indicatif::ProgressBar,
@@ -261,7 +261,7 @@ impl Learner {
             })?;
         write_atomic(&run.root().join(ADDR_FILE), local.to_string().as_bytes())?;
         let candidate_names = candidate_columns(&agent);
-        let end = RunEnd::new(&config, &run, eval_env, LEARNER_STATE);
+        let end = RunEnd::new(&config, &run, eval_env, LEARNER_STATE)?;
         Ok(Self {
             config,
             run,
@@ -407,7 +407,6 @@ impl Learner {
         let progress = progress_bar(options.progress, total, self.counters.env_steps);
         let mut logs = Logs {
             updates: self.run.metrics_log("updates")?,
-            eval: self.run.metrics_log("eval")?,
             episodes: self.run.metrics_log("episodes")?,
             window: MetricsWindow::default(),
             progress,
@@ -427,6 +426,14 @@ impl Learner {
         self.publish_status((0.0, 0.0));
 
         loop {
+            // The evaluator's results, as they come: the learner never waits for them here.
+            if let Some((_, r)) = self
+                .end
+                .record_evaluations(&mut self.counters.eval, false)?
+            {
+                logs.progress
+                    .set_message(format!("success {:.2}", r.success_rate));
+            }
             if stop.load(Ordering::SeqCst) {
                 interrupted = true;
                 tracing::warn!(
@@ -501,16 +508,10 @@ impl Learner {
             interrupted,
             // `run.stop_at_success` is honoured by `iob train` only.
             stopped_at_success: false,
-            evaluated_now: self.end.evaluated_at()
-                == Some((self.counters.env_steps, self.agent.updates())),
         };
-        let run = self.end.finish(
-            &mut self.agent,
-            &self.replay,
-            &mut self.counters,
-            &mut logs.eval,
-            &outcome,
-        )?;
+        let run = self
+            .end
+            .finish(&mut self.agent, &self.replay, &mut self.counters, &outcome)?;
         self.publish_status(rates.tick(run.env_steps, self.agent.updates()));
         let summary = LearnerSummary {
             run,
@@ -584,11 +585,7 @@ impl Learner {
         // At the end of the run the final evaluation and checkpoint follow the owed updates.
         let last = t >= cfg.total_env_steps;
         if crossed(before, t, eval_every) && !last {
-            let r =
-                self.end
-                    .evaluate(&mut self.agent, &mut self.counters.eval, t, &mut logs.eval)?;
-            logs.progress
-                .set_message(format!("success {:.2}", r.success_rate));
+            self.end.evaluate(&mut self.agent, t)?;
         }
         if crossed(before, t, checkpoint_every) && !last {
             self.checkpoint()?;
@@ -602,7 +599,7 @@ impl Learner {
     fn checkpoint(&mut self) -> Result<()> {
         self.counters.updates = self.agent.updates();
         self.end
-            .checkpoint(&self.agent, &self.replay, &self.counters)
+            .checkpoint(&self.agent, &self.replay, &mut self.counters)
     }
 }
 

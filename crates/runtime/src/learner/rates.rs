@@ -3,8 +3,9 @@
 use std::time::{Duration, Instant};
 
 /// Env steps and updates per second over the last [`RATE_WINDOW`], for the status line.
-/// A sliding window rather than the last interval: batches arrive in bursts (and the loop
-/// pauses to evaluate), so a short interval often reads 0 steps/s between them.
+/// A sliding window rather than the last interval: batches arrive in bursts (and with
+/// `run.evaluator = "inline"` the loop pauses to evaluate), so a short interval often reads
+/// 0 steps/s between them.
 pub(super) struct Rates {
     /// `(when, env steps, updates)`, oldest first, one sample per [`RATE_SAMPLE`].
     samples: std::collections::VecDeque<(Instant, u64, u64)>,
