@@ -1,8 +1,14 @@
 //! Behavior-π (Algorithm 1): with probability ε act from the guidance policy chosen at this
 //! state by the current critics (eq. 6 on that state, M samples), otherwise from the target
-//! policy. [`BehaviorPolicy`] runs it on its own in an actor process, from the weights the
-//! learner broadcasts and its own source policies; the single-process [`crate::Agent`]
-//! runs the same code on its live networks.
+//! policy.
+//!
+//! The behaviour role is [`Behavior`]: the source policies, the act RNG stream and
+//! Algorithm 1 itself, run on whichever networks it is given. Beside the learner in one
+//! process (`iob train`) it acts on the [`crate::Agent`]'s current networks at every step
+//! ([`Behavior::act`], written in `learner`, which lends them: no copies); in an actor
+//! process, [`BehaviorPolicy`] is a [`Behavior`] with its own copy of the networks, loaded
+//! from the weights the learner broadcasts. Both run the same code (`Behavior::act_on`),
+//! so they act alike float for float.
 
 use iob_config::{AgentConfig, Warmup};
 use rand::Rng;
@@ -43,26 +49,91 @@ pub enum Mode {
     Deterministic,
 }
 
-/// The networks and settings one call of Behavior-π reads.
+/// The networks and settings one call of Behavior-π reads: a borrowed view of the
+/// learner's networks, or of a [`BehaviorPolicy`]'s copies.
 pub(crate) struct Acting<'a> {
     pub cfg: &'a AgentConfig,
     pub actor: &'a Actor,
     pub critics: Option<&'a Ensemble>,
     pub alpha: f64,
-    pub sources: &'a [Box<dyn SourcePolicy>],
     pub device: Device,
     pub precision: Precision,
 }
 
-impl Acting<'_> {
-    pub fn act(
-        &self,
-        rng: &mut ChaCha8Rng,
+/// The behaviour role (Algorithm 1): the source policies queried at every state (their
+/// outputs go into replay with each transition), the act RNG stream (random warm-up
+/// actions, the ε coin, eq. 6's samples, the behaviour action's noise) and the code that
+/// acts, on networks it borrows.
+pub struct Behavior {
+    sources: Vec<Box<dyn SourcePolicy>>,
+    obs_dim: usize,
+    act_dim: usize,
+    rng: ChaCha8Rng,
+}
+
+impl Behavior {
+    /// Checks that `cfg`, the sizes and `sources` fit together (see `gating::check_setup`);
+    /// the act stream starts from `seed` (the run's seed, as the learner's streams do).
+    pub fn new(
+        cfg: &AgentConfig,
+        obs_dim: usize,
+        act_dim: usize,
+        sources: Vec<Box<dyn SourcePolicy>>,
+        seed: u64,
+    ) -> Result<Self> {
+        check_setup(cfg, obs_dim, act_dim, &sources)?;
+        Ok(Self {
+            sources,
+            obs_dim,
+            act_dim,
+            rng: rng_for(seed, stream::ACT),
+        })
+    }
+
+    pub fn obs_dim(&self) -> usize {
+        self.obs_dim
+    }
+
+    pub fn act_dim(&self) -> usize {
+        self.act_dim
+    }
+
+    /// The number of source policies.
+    pub fn source_count(&self) -> usize {
+        self.sources.len()
+    }
+
+    pub fn source_names(&self) -> Vec<String> {
+        self.sources.iter().map(|s| s.name().to_owned()).collect()
+    }
+
+    /// The act RNG stream (a full checkpoint stores its position).
+    pub(crate) fn rng(&self) -> &ChaCha8Rng {
+        &self.rng
+    }
+
+    pub(crate) fn set_rng(&mut self, rng: ChaCha8Rng) {
+        self.rng = rng;
+    }
+
+    /// Algorithm 1 at a batch of states, on the networks of `nets`.
+    pub(crate) fn act_on(
+        &mut self,
+        nets: &Acting<'_>,
         obs: &[Vec<f64>],
         mode: Mode,
         env_step: u64,
     ) -> Result<Vec<Act>> {
-        let (batch, a) = (obs.len(), self.actor.act_dim);
+        let Acting {
+            cfg,
+            actor,
+            critics,
+            alpha,
+            device,
+            precision,
+        } = *nets;
+        let (sources, rng) = (&self.sources, &mut self.rng);
+        let (batch, a) = (obs.len(), actor.act_dim);
         if batch == 0 {
             return Ok(Vec::new());
         }
@@ -77,7 +148,7 @@ impl Acting<'_> {
             ));
         }
         // Cached with the transition whatever the behaviour (implementation details).
-        let (src_mean, src_log_std) = query_sources(self.sources, &flat, batch)?;
+        let (src_mean, src_log_std) = query_sources(sources, &flat, batch)?;
         let mut out: Vec<Act> = (0..batch)
             .map(|i| Act {
                 action: Vec::new(),
@@ -86,12 +157,12 @@ impl Acting<'_> {
                 guided: None,
             })
             .collect();
-        if mode == Mode::Explore && env_step < self.cfg.random_steps {
-            let n = self.sources.len() as u64;
-            if self.cfg.warmup == Warmup::Sources && n > 0 {
+        if mode == Mode::Explore && env_step < cfg.random_steps {
+            let n = sources.len() as u64;
+            if cfg.warmup == Warmup::Sources && n > 0 {
                 // The departure `warmup = "sources"`: source (t / block) mod n acts, sampled
                 // from its own Gaussian, so whole warm-up episodes follow one source.
-                let c = ((env_step / self.cfg.warmup_block) % n) as usize;
+                let c = ((env_step / cfg.warmup_block) % n) as usize;
                 for o in out.iter_mut() {
                     let (mean, log_std) = (
                         &o.source_mean[c * a..(c + 1) * a],
@@ -115,8 +186,8 @@ impl Acting<'_> {
         }
         let x = Tensor::from_slice(&flat)
             .view([batch as i64, obs_dim as i64])
-            .to_device(self.device);
-        let pi = tch::no_grad(|| self.actor.forward(&x));
+            .to_device(device);
+        let pi = tch::no_grad(|| actor.forward(&x));
         if mode == Mode::Deterministic {
             let actions = to_vec(&pi.mode())?;
             for (i, o) in out.iter_mut().enumerate() {
@@ -128,8 +199,8 @@ impl Acting<'_> {
             return Ok(out);
         }
         // Algorithm 1 line 1: a coin per state, guidance with probability ε.
-        let epsilon = if guidance_active(self.cfg, self.sources.len(), env_step) {
-            self.cfg.effective_epsilon()
+        let epsilon = if guidance_active(cfg, sources.len(), env_step) {
+            cfg.effective_epsilon()
         } else {
             0.0
         };
@@ -142,14 +213,14 @@ impl Acting<'_> {
         };
         let rows: Vec<i64> = (0..batch as i64).filter(|&i| guided[i as usize]).collect();
         if !rows.is_empty() {
-            let critics = self.critics.ok_or_else(|| {
+            let critics = critics.ok_or_else(|| {
                 AgentError::Invalid(
                     "Behavior-π needs the critics for ε > 0; load weights that include them".into(),
                 )
             })?;
             // Algorithm 1 line 2: eq. 6 at these states with the current critics.
-            let idx = Tensor::from_slice(&rows).to_device(self.device);
-            let n = self.sources.len() as i64;
+            let idx = Tensor::from_slice(&rows).to_device(device);
+            let n = sources.len() as i64;
             let pick = |v: &[Vec<f32>]| {
                 let data: Vec<f32> = rows
                     .iter()
@@ -158,22 +229,22 @@ impl Acting<'_> {
                 Tensor::from_slice(&data)
                     .view([rows.len() as i64, n, a as i64])
                     .permute([1, 0, 2])
-                    .to_device(self.device)
+                    .to_device(device)
             };
             let here = TanhGaussian {
                 mean: pi.mean.index_select(0, &idx),
                 log_std: pi.log_std.index_select(0, &idx),
             };
             let cands = guidance::candidate_set(&pick(&src_mean), &pick(&src_log_std), &here);
-            let m = self.cfg.guidance_samples as i64;
-            let noise = normal(rng, &[n + 1, m, rows.len() as i64, a as i64], self.device);
+            let m = cfg.guidance_samples as i64;
+            let noise = normal(rng, &[n + 1, m, rows.len() as i64, a as i64], device);
             let g = guidance::select(
                 critics,
                 &x.index_select(0, &idx),
                 &cands,
                 &noise,
-                self.alpha,
-                self.precision,
+                alpha,
+                precision,
             );
             let choice: Vec<i64> = Vec::try_from(g.choice.to_device(Device::Cpu))?;
             for (j, &i) in rows.iter().enumerate() {
@@ -183,7 +254,7 @@ impl Acting<'_> {
             let _ = behaviour.log_std.index_copy_(0, &idx, &g.policy.log_std);
         }
         // Algorithm 1 line 7: a_t ~ π_b(·|s_t).
-        let noise = normal(rng, &[batch as i64, a as i64], self.device);
+        let noise = normal(rng, &[batch as i64, a as i64], device);
         let actions = to_vec(&tch::no_grad(|| behaviour.sample(&noise).action))?;
         for (i, o) in out.iter_mut().enumerate() {
             o.action = actions[i * a..(i + 1) * a]
@@ -195,17 +266,17 @@ impl Acting<'_> {
     }
 }
 
-/// Behavior-π for an actor process: its own copy of the target policy and critics, loaded
-/// from broadcast [`Weights`], and its own source policies.
+/// Behavior-π for an actor process: a [`Behavior`] (its own source policies and act
+/// stream) acting on its own copy of the target policy and critics, loaded from broadcast
+/// [`Weights`].
 pub struct BehaviorPolicy {
     cfg: AgentConfig,
     actor: Actor,
     critics: Ensemble,
     has_critics: bool,
     alpha: f64,
-    sources: Vec<Box<dyn SourcePolicy>>,
+    behavior: Behavior,
     device: Device,
-    rng: ChaCha8Rng,
     version: Option<u64>,
     precision: Precision,
 }
@@ -221,7 +292,7 @@ impl BehaviorPolicy {
         device: Device,
         seed: u64,
     ) -> Result<Self> {
-        check_setup(cfg, obs_dim, act_dim, &sources)?;
+        let behavior = Behavior::new(cfg, obs_dim, act_dim, sources, seed)?;
         let mut init = rng_for(seed, stream::INIT);
         let actor = Actor::new(
             obs_dim,
@@ -245,9 +316,8 @@ impl BehaviorPolicy {
             critics,
             has_critics: true,
             alpha: cfg.init_alpha,
-            sources,
+            behavior,
             device,
-            rng: rng_for(seed, stream::ACT),
             version: None,
             precision: guidance::resolve(cfg.guidance_precision, device),
         })
@@ -276,15 +346,14 @@ impl BehaviorPolicy {
 
     /// Algorithm 1 at a batch of states; `env_step` gates random steps and guidance.
     pub fn act(&mut self, obs: &[Vec<f64>], mode: Mode, env_step: u64) -> Result<Vec<Act>> {
-        let acting = Acting {
+        let nets = Acting {
             cfg: &self.cfg,
             actor: &self.actor,
             critics: self.has_critics.then_some(&self.critics),
             alpha: self.alpha,
-            sources: &self.sources,
             device: self.device,
             precision: self.precision,
         };
-        acting.act(&mut self.rng, obs, mode, env_step)
+        self.behavior.act_on(&nets, obs, mode, env_step)
     }
 }

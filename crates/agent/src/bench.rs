@@ -11,7 +11,6 @@ use crate::guidance::{self, Precision};
 use crate::learner::Agent;
 use crate::replay::{ReplayBuffer, Transition};
 use crate::rng::rng_for;
-use crate::sources::{RandomSource, SourcePolicy};
 
 /// The benchmark's shape and its result.
 #[derive(Debug, Clone, Serialize)]
@@ -103,10 +102,8 @@ pub fn bench_learner(
         replay_capacity: 4 * batch * critics.max(1),
         ..AgentConfig::default()
     };
-    let srcs: Vec<Box<dyn SourcePolicy>> = (0..sources)
-        .map(|_| Box::new(RandomSource::new(obs_dim, act_dim)) as Box<dyn SourcePolicy>)
-        .collect();
-    let mut agent = Agent::new(&cfg, obs_dim, act_dim, srcs, device, 0)?;
+    // The update reads the sources' outputs cached in replay (random here), not the sources.
+    let mut agent = Agent::new(&cfg, obs_dim, act_dim, sources, device, 0)?;
     agent.set_guidance_precision(precision);
     let precision = agent.guidance_precision();
     let mut replay = agent.new_replay();

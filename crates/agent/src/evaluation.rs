@@ -9,7 +9,6 @@ use iob_config::AgentConfig;
 use iob_env::Environment;
 use tch::{Device, Tensor};
 
-use crate::behavior::Mode;
 use crate::error::{AgentError, Result};
 use crate::host::to_vec;
 use crate::learner::Agent;
@@ -31,9 +30,25 @@ pub trait DeterministicPolicy {
 
 impl DeterministicPolicy for Agent {
     fn deterministic_action(&mut self, obs: &[f64]) -> Result<Vec<f64>> {
-        // The env step gates exploration only: any will do for the deterministic policy.
-        Ok(self.act(obs, Mode::Deterministic, 0)?.action)
+        tanh_mean(self.actor_net(), self.obs_dim(), self.device(), obs)
     }
+}
+
+/// `tanh(mean)` of `actor` at one state: one f32 forward on `device`, as Behavior-π's
+/// [`crate::Mode::Deterministic`] computes it.
+fn tanh_mean(actor: &Actor, obs_dim: usize, device: Device, obs: &[f64]) -> Result<Vec<f64>> {
+    if obs.len() != obs_dim {
+        return Err(AgentError::Invalid(format!(
+            "observations must have {obs_dim} values each, got {}",
+            obs.len()
+        )));
+    }
+    let flat: Vec<f32> = obs.iter().map(|&x| x as f32).collect();
+    let x = Tensor::from_slice(&flat)
+        .view([1, obs_dim as i64])
+        .to_device(device);
+    let pi = tch::no_grad(|| actor.forward(&x));
+    Ok(to_vec(&pi.mode())?.into_iter().map(f64::from).collect())
 }
 
 /// The target policy's actor network alone, for evaluating away from the learner: it
@@ -83,19 +98,7 @@ impl EvalActor {
 
 impl DeterministicPolicy for EvalActor {
     fn deterministic_action(&mut self, obs: &[f64]) -> Result<Vec<f64>> {
-        if obs.len() != self.obs_dim {
-            return Err(AgentError::Invalid(format!(
-                "observations must have {} values each, got {}",
-                self.obs_dim,
-                obs.len()
-            )));
-        }
-        let flat: Vec<f32> = obs.iter().map(|&x| x as f32).collect();
-        let x = Tensor::from_slice(&flat)
-            .view([1, self.obs_dim as i64])
-            .to_device(self.device);
-        let pi = tch::no_grad(|| self.actor.forward(&x));
-        Ok(to_vec(&pi.mode())?.into_iter().map(f64::from).collect())
+        tanh_mean(&self.actor, self.obs_dim, self.device, obs)
     }
 }
 
@@ -146,7 +149,7 @@ mod tests {
     #[test]
     fn an_eval_actor_acts_and_evaluates_exactly_as_the_agent_it_was_loaded_from() {
         let cfg = config();
-        let mut agent = Agent::new(&cfg, 4, 2, Vec::new(), Device::Cpu, 7).unwrap();
+        let mut agent = Agent::new(&cfg, 4, 2, 0, Device::Cpu, 7).unwrap();
         let mut copy = EvalActor::new(&cfg, 4, 2, Device::Cpu);
         copy.load_weights(&agent.actor_weights().unwrap()).unwrap();
         assert_eq!(copy.version(), Some(0));
@@ -166,7 +169,7 @@ mod tests {
     #[test]
     fn an_eval_actor_refuses_weights_of_another_shape() {
         let cfg = config();
-        let agent = Agent::new(&cfg, 4, 2, Vec::new(), Device::Cpu, 7).unwrap();
+        let agent = Agent::new(&cfg, 4, 2, 0, Device::Cpu, 7).unwrap();
         let mut wider = EvalActor::new(
             &AgentConfig {
                 actor_hidden: vec![32, 16],

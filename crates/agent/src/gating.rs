@@ -10,31 +10,15 @@ pub fn guidance_active(cfg: &AgentConfig, sources: usize, env_step: u64) -> bool
     cfg.algorithm != Algorithm::Sac && sources > 0 && env_step >= cfg.guidance_start
 }
 
-/// Checks that the config, the sizes and the sources fit together.
+/// Checks that the config, the sizes and the sources fit together (where the behaviour
+/// role is built, which holds the sources).
 pub(crate) fn check_setup(
     cfg: &AgentConfig,
     obs_dim: usize,
     act_dim: usize,
     sources: &[Box<dyn SourcePolicy>],
 ) -> Result<()> {
-    if obs_dim == 0 || act_dim == 0 {
-        return Err(AgentError::Invalid(format!(
-            "obs_dim {obs_dim} and act_dim {act_dim} must be positive"
-        )));
-    }
-    match (cfg.algorithm, sources.is_empty()) {
-        (Algorithm::Sac, false) => {
-            return Err(AgentError::Invalid(
-                "SAC reuses no policies: pass no sources".into(),
-            ));
-        }
-        (Algorithm::Cup | Algorithm::Iob, true) => {
-            return Err(AgentError::Invalid(
-                "CUP and IOB need at least one source policy".into(),
-            ));
-        }
-        _ => {}
-    }
+    check_config(cfg, obs_dim, act_dim, sources.len())?;
     if let Some(s) = sources
         .iter()
         .find(|s| s.action_dim() != act_dim || s.obs_dim() != obs_dim)
@@ -47,6 +31,35 @@ pub(crate) fn check_setup(
                 s.action_dim()
             ),
         });
+    }
+    Ok(())
+}
+
+/// Checks that the config, the sizes and the number of sources fit together (where the
+/// learner is built, which needs only their count).
+pub(crate) fn check_config(
+    cfg: &AgentConfig,
+    obs_dim: usize,
+    act_dim: usize,
+    sources: usize,
+) -> Result<()> {
+    if obs_dim == 0 || act_dim == 0 {
+        return Err(AgentError::Invalid(format!(
+            "obs_dim {obs_dim} and act_dim {act_dim} must be positive"
+        )));
+    }
+    match (cfg.algorithm, sources == 0) {
+        (Algorithm::Sac, false) => {
+            return Err(AgentError::Invalid(
+                "SAC reuses no policies: pass no sources".into(),
+            ));
+        }
+        (Algorithm::Cup | Algorithm::Iob, true) => {
+            return Err(AgentError::Invalid(
+                "CUP and IOB need at least one source policy".into(),
+            ));
+        }
+        _ => {}
     }
     if cfg.critics == 0
         || cfg.batch_size == 0

@@ -1,8 +1,11 @@
 //! The learner role: SAC with a K-critic ensemble (eq. 2, eq. 8), plus IOB's guidance
 //! regularisation (eq. 6, eq. 7), one gradient step at a time (Algorithm 2, lines 12-21).
 //!
-//! [`Agent`] owns the networks, the optimisers and the update, with the RNG streams they
-//! draw from. It does not own the replay buffer: whoever runs the learner (the trainer, the
+//! [`Agent`] owns the networks, the optimisers, α and the update, with the RNG stream it
+//! draws from and the update count. It does not act: the behaviour role
+//! ([`crate::Behavior`]: the sources and the act stream) acts on a borrowed view of its
+//! current networks ([`Behavior::act`], defined here, where the networks are). It does not
+//! own the replay buffer either: whoever runs the learner (the trainer, the
 //! distributed learner) keeps a [`ReplayBuffer`] beside it, inserts into it, and lends it
 //! to [`Agent::update`], which draws its minibatches from the agent's update stream. The
 //! env step, which gates the random phase and the guidance, is the replay's count of
@@ -14,16 +17,16 @@ use serde::{Deserialize, Serialize};
 use tch::{Device, Kind, Tensor};
 
 use crate::adam::Adam;
-use crate::behavior::{Act, Acting, Mode};
+use crate::behavior::{Act, Acting, Behavior, Mode};
 use crate::ensemble::Ensemble;
 use crate::error::{AgentError, Result};
-use crate::gating::{check_setup, guidance_active};
+use crate::gating::{check_config, guidance_active};
 use crate::guidance::{self, Precision};
 use crate::host::to_vec;
 use crate::nets::Actor;
 use crate::replay::{Batch, ReplayBuffer};
 use crate::rng::{normal, rng_for, stream};
-use crate::sources::{SourceOutput, SourcePolicy};
+use crate::sources::SourceOutput;
 use crate::weights::{Weights, actor_params_mut};
 
 mod state;
@@ -62,8 +65,9 @@ pub struct UpdateMetrics {
     pub score_margin: Option<f64>,
 }
 
-/// The learning state of one run: networks, optimisers, α, the sources and the RNG streams
-/// (the replay buffer it learns from is its caller's, see the module comment).
+/// The learning state of one run: networks, optimisers, α, the update RNG stream and the
+/// update count (the replay buffer it learns from is its caller's, and acting is the
+/// behaviour role's, see the module comment).
 pub struct Agent {
     cfg: AgentConfig,
     obs_dim: usize,
@@ -77,25 +81,29 @@ pub struct Agent {
     actor_opt: Adam,
     critic_opt: Adam,
     alpha_opt: Adam,
-    sources: Vec<Box<dyn SourcePolicy>>,
+    /// The number of source policies whose outputs replay caches per transition (the
+    /// candidates of eq. 5 are these and the target policy).
+    sources: usize,
     /// Draws the minibatch indices and the noise of every update, in a fixed order.
     update_rng: ChaCha8Rng,
-    act_rng: ChaCha8Rng,
     updates: u64,
     precision: Precision,
 }
 
 impl Agent {
-    /// A fresh agent (Algorithm 2, lines 2-4). All initial weights come from `seed`.
+    /// A fresh agent (Algorithm 2, lines 2-4) learning from transitions that cache the
+    /// outputs of `sources` source policies (the policies themselves are the behaviour
+    /// role's, [`Behavior::new`], which checks them against the task). All initial weights
+    /// come from `seed`.
     pub fn new(
         cfg: &AgentConfig,
         obs_dim: usize,
         act_dim: usize,
-        sources: Vec<Box<dyn SourcePolicy>>,
+        sources: usize,
         device: Device,
         seed: u64,
     ) -> Result<Self> {
-        check_setup(cfg, obs_dim, act_dim, &sources)?;
+        check_config(cfg, obs_dim, act_dim, sources)?;
         let mut init = rng_for(seed, stream::INIT);
         let actor = Actor::new(
             obs_dim,
@@ -134,7 +142,6 @@ impl Agent {
             log_alpha,
             sources,
             update_rng: rng_for(seed, stream::UPDATE),
-            act_rng: rng_for(seed, stream::ACT),
             updates: 0,
             precision: guidance::resolve(cfg.guidance_precision, device),
         })
@@ -163,11 +170,12 @@ impl Agent {
             self.cfg.replay_capacity,
             self.obs_dim,
             self.act_dim,
-            self.sources.len(),
+            self.sources,
         )
     }
-    pub fn source_names(&self) -> Vec<String> {
-        self.sources.iter().map(|s| s.name().to_owned()).collect()
+    /// The number of source policies whose outputs the agent's transitions cache.
+    pub fn source_count(&self) -> usize {
+        self.sources
     }
     pub fn alpha(&self) -> f64 {
         self.log_alpha.double_value(&[0]).exp()
@@ -203,7 +211,7 @@ impl Agent {
     /// Refuses a replay buffer whose rows are not this agent's transitions.
     fn check_replay(&self, replay: &ReplayBuffer) -> Result<()> {
         let theirs = (replay.obs_dim(), replay.act_dim(), replay.sources());
-        let ours = (self.obs_dim, self.act_dim, self.sources.len());
+        let ours = (self.obs_dim, self.act_dim, self.sources);
         if theirs != ours {
             return Err(AgentError::Invalid(format!(
                 "the replay buffer holds transitions of (obs, action, sources) sizes {theirs:?}, \
@@ -213,20 +221,16 @@ impl Agent {
         Ok(())
     }
 
-    /// Acts at a batch of states (Behavior-π in `Explore` mode, Algorithm 1); `env_step`
-    /// (the transitions inserted so far) gates the random phase and the guidance, as in
-    /// [`crate::BehaviorPolicy::act`]. Returns what to cache with each transition.
-    pub fn act_batch(&mut self, obs: &[Vec<f64>], mode: Mode, env_step: u64) -> Result<Vec<Act>> {
-        let acting = Acting {
+    /// A view of the current networks for Behavior-π (no copies).
+    pub(crate) fn acting(&self) -> Acting<'_> {
+        Acting {
             cfg: &self.cfg,
             actor: &self.actor,
             critics: Some(&self.critics),
             alpha: self.alpha(),
-            sources: &self.sources,
             device: self.device,
             precision: self.precision,
-        };
-        acting.act(&mut self.act_rng, obs, mode, env_step)
+        }
     }
 
     /// The target policy's pre-tanh mean and log-std at a batch of states (row-major).
@@ -249,11 +253,6 @@ impl Agent {
             mean: to_vec(&d.mean)?,
             log_std: to_vec(&d.log_std)?,
         })
-    }
-
-    /// [`Self::act_batch`] at one state.
-    pub fn act(&mut self, obs: &[f64], mode: Mode, env_step: u64) -> Result<Act> {
-        Ok(self.act_batch(&[obs.to_vec()], mode, env_step)?.remove(0))
     }
 
     /// One gradient step (Algorithm 2 lines 13-20) on minibatches of `replay`; `env_step`
@@ -323,9 +322,9 @@ impl Agent {
         let (mut kl_value, mut beta_weight, mut beta_active_share, mut margin) =
             (None, None, None, None);
         let mut actor_loss = sac_loss.shallow_clone();
-        if guidance_active(&self.cfg, self.sources.len(), env_step) {
+        if guidance_active(&self.cfg, self.sources, env_step) {
             let cands = guidance::candidate_set(&ab.source_mean, &ab.source_log_std, &pi);
-            let c = self.sources.len() as i64 + 1;
+            let c = self.sources as i64 + 1;
             let m = self.cfg.guidance_samples as i64;
             let g_noise = normal(&mut self.update_rng, &[c, m, b, a], dev);
             let g = guidance::select(
@@ -441,8 +440,8 @@ impl Agent {
         total / count
     }
 
-    pub(crate) fn rng_states(&self) -> (&ChaCha8Rng, &ChaCha8Rng) {
-        (&self.update_rng, &self.act_rng)
+    pub(crate) fn update_rng(&self) -> &ChaCha8Rng {
+        &self.update_rng
     }
 
     /// The target policy's network (crate diagnostics: [`crate::bench::guidance_agreement`]).
@@ -455,11 +454,6 @@ impl Agent {
         &self.critics
     }
 
-    /// The number of source policies.
-    pub(crate) fn source_count(&self) -> usize {
-        self.sources.len()
-    }
-
     /// A minibatch of `batch` rows of `replay` drawn from the update RNG stream, on the
     /// agent's device (crate diagnostics: [`crate::bench::guidance_agreement`]).
     pub(crate) fn sample_update_batch(&mut self, replay: &ReplayBuffer, batch: usize) -> Batch {
@@ -470,5 +464,38 @@ impl Agent {
     /// device (crate diagnostics: [`crate::bench::guidance_agreement`]).
     pub(crate) fn update_noise(&mut self, shape: &[i64]) -> Tensor {
         normal(&mut self.update_rng, shape, self.device)
+    }
+}
+
+/// The behaviour role acting beside the learner in one process: on the learner's networks
+/// as they stand (Behavior-π, Algorithm 1; [`crate::behavior`] holds the code).
+impl Behavior {
+    /// Refuses a learner whose transitions are not this behaviour's: other observation or
+    /// action sizes, or another number of sources.
+    pub(crate) fn check_agent(&self, agent: &Agent) -> Result<()> {
+        let theirs = (agent.obs_dim, agent.act_dim, agent.sources);
+        let ours = (self.obs_dim(), self.act_dim(), self.source_count());
+        if theirs != ours {
+            return Err(AgentError::Invalid(format!(
+                "the agent learns from transitions of (obs, action, sources) sizes {theirs:?}, \
+                 this behaviour policy makes {ours:?}"
+            )));
+        }
+        Ok(())
+    }
+
+    /// Behavior-π at a batch of states with `agent`'s current networks (the single-process
+    /// trainer, every step); `env_step` (the transitions inserted so far) gates the random
+    /// phase and the guidance, as in [`crate::BehaviorPolicy::act`]. Returns what to cache
+    /// with each transition.
+    pub fn act(
+        &mut self,
+        agent: &Agent,
+        obs: &[Vec<f64>],
+        mode: Mode,
+        env_step: u64,
+    ) -> Result<Vec<Act>> {
+        self.check_agent(agent)?;
+        self.act_on(&agent.acting(), obs, mode, env_step)
     }
 }

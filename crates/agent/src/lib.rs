@@ -4,12 +4,16 @@
 //! Three roles, which `iob-runtime` wires in one process (`iob train`) or across processes
 //! (`iob launch`):
 //!
-//! * the learner, [`Agent`]: the networks, the optimisers and the update;
+//! * the learner, [`Agent`]: the networks, the optimisers, α and the update (with its RNG
+//!   stream and update count); it neither acts nor holds the sources;
 //! * replay, [`ReplayBuffer`]: what the environments' transitions go into and the learner
 //!   samples from, owned by whoever runs the learner and lent to [`Agent::update`];
-//! * the behaviour policy, [`BehaviorPolicy`]: Algorithm 1 in an actor process, from the
-//!   weights the learner broadcasts (the single-process trainer acts through
-//!   [`Agent::act_batch`], the same code on the live networks).
+//! * the behaviour policy (Algorithm 1), [`Behavior`]: the source policies, the act RNG
+//!   stream and the acting code. In one process it acts on the learner's current networks
+//!   ([`Behavior::act`]); in an actor process, [`BehaviorPolicy`] is a [`Behavior`] with its
+//!   own networks, loaded from the weights the learner broadcasts.
+//!
+//! A full checkpoint holds all three (see [`Agent::save_checkpoint`]).
 //!
 //! The modules:
 //!
@@ -19,9 +23,9 @@
 //! * [`guidance`]: the candidate set Π^s (eq. 5) and the guidance policy π_g (eq. 6).
 //! * [`gating`]: the setup check, and when eq. 6 guidance is on.
 //! * [`learner`]: [`Agent`], one gradient step of Algorithm 2 with the eq. 7 actor loss, on
-//!   minibatches of a replay buffer it is lent.
-//! * [`behavior`]: Behavior-π (Algorithm 1), also as a standalone [`BehaviorPolicy`] for
-//!   actor processes that receive [`Weights`].
+//!   minibatches of a replay buffer it is lent; and [`Behavior::act`] on its networks.
+//! * [`behavior`]: Behavior-π (Algorithm 1), the [`Behavior`] role, and the standalone
+//!   [`BehaviorPolicy`] for actor processes that receive [`Weights`].
 //! * [`sources`]: source policies (exported actors, scripted controllers, random).
 //! * [`replay`]: the replay buffer, which caches the sources' outputs per transition; f64
 //!   [`Transition`]s from environments and f32 [`TransitionRows`] from the wire go in.
@@ -53,7 +57,7 @@ pub mod rng;
 pub mod sources;
 pub mod weights;
 
-pub use behavior::{Act, BehaviorPolicy, Mode};
+pub use behavior::{Act, Behavior, BehaviorPolicy, Mode};
 pub use bench::{BenchReport, bench_learner};
 pub use checkpoint::{Manifest, read_manifest};
 pub use device::{parse_device, set_threads};

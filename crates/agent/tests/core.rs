@@ -2,9 +2,9 @@
 
 mod common;
 
-use common::{agent, fill, small_cfg};
+use common::{Learner, agent, fill, small_cfg};
 use iob_agent::{
-    ActorSource, Agent, BehaviorPolicy, Mode, ReplayBuffer, SourcePolicy, TransitionRows,
+    ActorSource, Agent, Behavior, BehaviorPolicy, Mode, ReplayBuffer, SourcePolicy, TransitionRows,
     UpdateMetrics,
 };
 use iob_config::Algorithm;
@@ -189,7 +189,7 @@ fn resuming_gives_the_same_next_updates_as_not_stopping() {
     fill(&mut a, &mut a_replay, 700, 2);
     updates(&mut a, &a_replay, 12);
     a.save_checkpoint(&ckpt, &a_replay, true).unwrap();
-    let continue_run = |agent: &mut Agent, replay: &mut ReplayBuffer| {
+    let continue_run = |agent: &mut Learner, replay: &mut ReplayBuffer| {
         // More environment steps (Behavior-π draws from the act stream) and updates.
         fill(agent, replay, 30, 77);
         let m = updates(agent, replay, 12);
@@ -211,10 +211,10 @@ fn mismatched_or_corrupt_checkpoints_are_refused_with_the_reason() {
     let dir = tempfile::tempdir().unwrap();
     let ckpt = dir.path().join("a.safetensors");
     let cfg = small_cfg(Algorithm::Iob);
-    let a = agent(&cfg, 0);
+    let mut a = agent(&cfg, 0);
     a.save_checkpoint(&ckpt, &a.new_replay(), false).unwrap();
     // Loading into an agent with its own empty replay; the errors are the agent's.
-    let load = |agent: &mut Agent, path: &std::path::Path| {
+    let load = |agent: &mut Learner, path: &std::path::Path| {
         let mut replay = agent.new_replay();
         agent.load_checkpoint(path, &mut replay)
     };
@@ -227,7 +227,7 @@ fn mismatched_or_corrupt_checkpoints_are_refused_with_the_reason() {
         "{err}"
     );
 
-    let err = Agent::new(&cfg, 3, 2, vec![common::oracle_source()], Device::Cpu, 0)
+    let err = Behavior::new(&cfg, 3, 2, vec![common::oracle_source()], 0)
         .err()
         .unwrap()
         .to_string();
@@ -237,7 +237,7 @@ fn mismatched_or_corrupt_checkpoints_are_refused_with_the_reason() {
     );
     let err = {
         let src: Vec<Box<dyn SourcePolicy>> = vec![Box::new(iob_agent::RandomSource::new(5, 2))];
-        let mut other_task = Agent::new(&cfg, 5, 2, src, Device::Cpu, 0).unwrap();
+        let mut other_task = Learner::new(&cfg, 5, 2, src, 0).unwrap();
         load(&mut other_task, &ckpt).unwrap_err().to_string()
     };
     assert!(
@@ -249,6 +249,27 @@ fn mismatched_or_corrupt_checkpoints_are_refused_with_the_reason() {
         .unwrap_err()
         .to_string();
     assert!(err.contains("1 source policies"), "{err}");
+
+    // A behaviour role of other transitions than the agent's is refused, acting or loading.
+    let mut sac_behavior = Behavior::new(&small_cfg(Algorithm::Sac), 4, 2, Vec::new(), 0).unwrap();
+    let err = sac_behavior
+        .act(&a, &random_obs(2, 0), Mode::Explore, 0)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("(4, 2, 1)") && err.contains("(4, 2, 0)"),
+        "{err}"
+    );
+    let mut replay = a.new_replay();
+    let err = a
+        .agent
+        .load_checkpoint(&ckpt, &mut replay, &mut sac_behavior)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("(4, 2, 1)") && err.contains("(4, 2, 0)"),
+        "{err}"
+    );
 
     let bytes = std::fs::read(&ckpt).unwrap();
     let broken = dir.path().join("broken.safetensors");
@@ -410,7 +431,7 @@ fn bf16_guidance_scoring_picks_the_fp32_guidance_on_99_percent_of_states() {
         ),
     ];
     tch::set_num_threads(1);
-    let mut a = Agent::new(&cfg, 4, 2, sources, Device::Cpu, 11).unwrap();
+    let mut a = Learner::new(&cfg, 4, 2, sources, 11).unwrap();
     let mut replay = a.new_replay();
     fill(&mut a, &mut replay, 1500, 11);
     updates(&mut a, &replay, 300);

@@ -4,7 +4,7 @@
 //! environment seeds, and the progress bar.
 
 use anyhow::Result;
-use iob_agent::{Agent, EvalResult, UpdateMetrics};
+use iob_agent::{Behavior, EvalResult, UpdateMetrics};
 use serde::{Deserialize, Serialize};
 
 use crate::run_dir::CsvLog;
@@ -27,8 +27,8 @@ pub fn crossed(before: u64, after: u64, every: u64) -> bool {
 
 /// CSV column names of the guidance candidates (Figure 5): the sources, then the target
 /// policy; empty for SAC.
-pub fn candidate_columns(agent: &Agent) -> Vec<String> {
-    match agent.source_names() {
+pub fn candidate_columns(behavior: &Behavior) -> Vec<String> {
+    match behavior.source_names() {
         names if names.is_empty() => Vec::new(),
         names => names
             .into_iter()

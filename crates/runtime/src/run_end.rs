@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
-use iob_agent::{Agent, EvalResult, ReplayBuffer};
+use iob_agent::{Agent, Behavior, EvalResult, ReplayBuffer};
 use iob_config::RunConfig;
 use iob_env::Environment;
 use serde::{Deserialize, Serialize};
@@ -161,8 +161,8 @@ impl RunEnd {
         Ok(newest)
     }
 
-    /// Writes the checkpoint of the agent and its replay (the rows with
-    /// `run.checkpoint_replay`), and the role's counters, crash-safe (see
+    /// Writes the checkpoint of the agent, its replay (the rows with
+    /// `run.checkpoint_replay`) and its behaviour role's act stream, and the role's counters, crash-safe (see
     /// [`write_checkpoint`]): a process stopped at any point leaves a pair that a resume
     /// can use. The evaluations asked for before are recorded first, so that the counters
     /// hold them, as they would had each evaluation run inline.
@@ -170,6 +170,7 @@ impl RunEnd {
         &mut self,
         agent: &Agent,
         replay: &ReplayBuffer,
+        behavior: &Behavior,
         state: &mut S,
     ) -> Result<()> {
         self.record_evaluations(state.eval_record(), true)?;
@@ -178,7 +179,7 @@ impl RunEnd {
             &self.checkpoints,
             LATEST,
             self.state_file,
-            |p| Ok(agent.save_checkpoint(p, replay, with_rows)?),
+            |p| Ok(agent.save_checkpoint(p, replay, behavior, with_rows)?),
             &*state,
         )?;
         let at = (replay.inserted(), agent.updates());
@@ -198,6 +199,7 @@ impl RunEnd {
         &mut self,
         agent: &mut Agent,
         replay: &ReplayBuffer,
+        behavior: &Behavior,
         state: &mut S,
         outcome: &Outcome,
     ) -> Result<TrainSummary> {
@@ -214,7 +216,7 @@ impl RunEnd {
                 .map(|(_, r)| r)
         };
         if self.checkpointed_at != Some((t, agent.updates())) {
-            self.checkpoint(agent, replay, state)?;
+            self.checkpoint(agent, replay, behavior, state)?;
         }
         agent
             .export_actor(&self.root.join("actor.safetensors"))
@@ -330,10 +332,11 @@ mod tests {
         }
     }
 
-    /// A fresh agent, and a replay it can update from.
-    fn agent(config: &RunConfig) -> (Agent, ReplayBuffer) {
+    /// A fresh agent, a replay it can update from, and its (source-less) behaviour role.
+    fn agent(config: &RunConfig) -> (Agent, ReplayBuffer, Behavior) {
         iob_agent::set_threads(config.run.threads);
-        let agent = Agent::new(&config.agent, 4, 2, Vec::new(), tch::Device::Cpu, 3).unwrap();
+        let agent = Agent::new(&config.agent, 4, 2, 0, tch::Device::Cpu, 3).unwrap();
+        let behavior = Behavior::new(&config.agent, 4, 2, Vec::new(), 3).unwrap();
         let mut replay = agent.new_replay();
         for i in 0..32 {
             let x = f64::from(i) / 32.0;
@@ -350,7 +353,7 @@ mod tests {
                 })
                 .unwrap();
         }
-        (agent, replay)
+        (agent, replay, behavior)
     }
 
     fn run_dir(config: &RunConfig, dir: &Path, name: &str) -> RunDir {
@@ -366,7 +369,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let (inline_cfg, thread_cfg) =
             (config(EvaluatorMode::Inline), config(EvaluatorMode::Thread));
-        let (mut agent, replay) = agent(&thread_cfg);
+        let (mut agent, replay, behavior) = agent(&thread_cfg);
         // What an inline evaluation of the agent as it stands records.
         let inline_run = run_dir(&inline_cfg, dir.path(), "inline");
         let mut inline = RunEnd::new(
@@ -378,7 +381,9 @@ mod tests {
         .unwrap();
         let mut expected = Record::default();
         inline.evaluate(&mut agent, 200).unwrap();
-        inline.checkpoint(&agent, &replay, &mut expected).unwrap();
+        inline
+            .checkpoint(&agent, &replay, &behavior, &mut expected)
+            .unwrap();
 
         let run = run_dir(&thread_cfg, dir.path(), "thread");
         let (open, gate) = mpsc::channel();
@@ -400,7 +405,8 @@ mod tests {
 
         open.send(()).unwrap();
         // A checkpoint holds every evaluation asked for before it.
-        end.checkpoint(&agent, &replay, &mut record).unwrap();
+        end.checkpoint(&agent, &replay, &behavior, &mut record)
+            .unwrap();
         assert_eq!(end.evaluations_in_flight(), 0);
         assert_eq!(record.eval, expected.eval);
         assert_eq!(
@@ -418,7 +424,7 @@ mod tests {
         let mut csv = Vec::new();
         for mode in [EvaluatorMode::Inline, EvaluatorMode::Thread] {
             let cfg = config(mode);
-            let (mut agent, replay) = agent(&cfg);
+            let (mut agent, replay, _) = agent(&cfg);
             let run = run_dir(&cfg, dir.path(), &format!("{mode:?}"));
             let mut end = RunEnd::new(&cfg, &run, GatedEnv::boxed(None, false), "t.json").unwrap();
             let mut record = Record::default();
@@ -442,12 +448,14 @@ mod tests {
     fn an_error_on_the_evaluator_thread_is_an_error_of_the_run() {
         let dir = tempfile::tempdir().unwrap();
         let cfg = config(EvaluatorMode::Thread);
-        let (mut agent, replay) = agent(&cfg);
+        let (mut agent, replay, behavior) = agent(&cfg);
         let run = run_dir(&cfg, dir.path(), "broken");
         let mut end = RunEnd::new(&cfg, &run, GatedEnv::boxed(None, true), "t.json").unwrap();
         end.evaluate(&mut agent, 300).unwrap();
         let mut record = Record::default();
-        let err = end.checkpoint(&agent, &replay, &mut record).unwrap_err();
+        let err = end
+            .checkpoint(&agent, &replay, &behavior, &mut record)
+            .unwrap_err();
         let message = format!("{err:#}");
         for part in ["env step 300", "evaluator thread", "the simulator crashed"] {
             assert!(message.contains(part), "{message}");

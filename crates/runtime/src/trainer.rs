@@ -2,8 +2,9 @@
 //! process (Algorithm 2), with periodic evaluation, CSV metrics, checkpoints and a summary
 //! in a run folder. It is the reference the distributed runtime is compared against.
 //!
-//! The trainer owns the [`ReplayBuffer`] beside the [`Agent`]: each step's f64 transitions
-//! go into it (converted to f32 there, once), and every update samples from it.
+//! The trainer wires the three roles in one process: the [`Behavior`] acts on the
+//! [`Agent`]'s current networks at every step, each step's f64 transitions go into the
+//! [`ReplayBuffer`] (converted to f32 there, once), and every update samples from it.
 //! Evaluations go to the evaluator ([`crate::evaluator`], on its own thread by default),
 //! and their results are recorded as they come back; a checkpoint waits for those asked for
 //! before it, and with `run.stop_at_success` every evaluation is waited for.
@@ -18,7 +19,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 use anyhow::{Context, Result};
-use iob_agent::{Agent, Mode, ReplayBuffer, Transition};
+use iob_agent::{Agent, Behavior, Mode, ReplayBuffer, Transition};
 use iob_config::RunConfig;
 use iob_env::{Environment, VecEnv};
 use serde::{Deserialize, Serialize};
@@ -93,6 +94,8 @@ struct Trainer {
     config: RunConfig,
     run: RunDir,
     agent: Agent,
+    /// The sources and the act stream; acts with the agent's networks as they stand.
+    behavior: Behavior,
     /// The transitions the agent learns from; its insert count is the env step.
     replay: ReplayBuffer,
     envs: VecEnv<Box<dyn Environment>>,
@@ -117,20 +120,16 @@ impl Trainer {
             .collect::<Result<_>>()?;
         let (obs_dim, act_dim) = (envs[0].obs_dim(), envs[0].action_dim());
         let sources = make_sources(&config, obs_dim, act_dim)?;
-        let mut agent = Agent::new(
-            &config.agent,
-            obs_dim,
-            act_dim,
-            sources,
-            device,
-            config.run.seed,
-        )
-        .context("cannot build the agent")?;
+        let (cfg, seed) = (&config.agent, config.run.seed);
+        let mut behavior = Behavior::new(cfg, obs_dim, act_dim, sources, seed)
+            .context("cannot build the behaviour policy")?;
+        let mut agent = Agent::new(cfg, obs_dim, act_dim, behavior.source_count(), device, seed)
+            .context("cannot build the agent")?;
         let mut replay = agent.new_replay();
         let mut state = TrainerState::default();
         if let Some(path) = &checkpoint {
             agent
-                .load_checkpoint(path, &mut replay)
+                .load_checkpoint(path, &mut replay, &mut behavior)
                 .with_context(|| format!("cannot resume from {}", path.display()))?;
             state = read_state(&run.checkpoints(), replay.inserted())?;
             // Rows logged after the checkpoint are logged again by this run.
@@ -138,7 +137,7 @@ impl Trainer {
         }
         let envs = VecEnv::new(envs, boundary_seed(config.run.seed, state.env_steps))?;
         let end = RunEnd::new(&config, &run, make_env(&config.env.task)?, TRAINER_STATE)?;
-        let candidate_names = candidate_columns(&agent);
+        let candidate_names = candidate_columns(&behavior);
         Ok(Self {
             episode_steps: vec![0; n],
             episode_return: vec![0.0; n],
@@ -146,6 +145,7 @@ impl Trainer {
             config,
             run,
             agent,
+            behavior,
             replay,
             envs,
             end,
@@ -218,7 +218,7 @@ impl Trainer {
             if at_boundary && next_checkpoint.is_some_and(|c| t >= c) {
                 // Crash-safe: a crash at any point leaves a pair `resume` can use.
                 self.end
-                    .checkpoint(&self.agent, &self.replay, &mut self.state)?;
+                    .checkpoint(&self.agent, &self.replay, &self.behavior, &mut self.state)?;
                 next_checkpoint = next_multiple(t, cfg.run.checkpoint_every);
             }
             if stop.load(Ordering::SeqCst) && at_boundary {
@@ -236,9 +236,13 @@ impl Trainer {
             interrupted,
             stopped_at_success,
         };
-        let summary = self
-            .end
-            .finish(&mut self.agent, &self.replay, &mut self.state, &outcome)?;
+        let summary = self.end.finish(
+            &mut self.agent,
+            &self.replay,
+            &self.behavior,
+            &mut self.state,
+            &outcome,
+        )?;
         self.run.write_summary(&summary)?;
         Ok(summary)
     }
@@ -248,8 +252,8 @@ impl Trainer {
     fn step_all(&mut self, episode_log: &mut CsvLog, window: &mut MetricsWindow) -> Result<()> {
         let obs = self.envs.observations().to_vec();
         let acts = self
-            .agent
-            .act_batch(&obs, Mode::Explore, self.replay.inserted())?;
+            .behavior
+            .act(&self.agent, &obs, Mode::Explore, self.replay.inserted())?;
         let actions: Vec<Vec<f64>> = acts.iter().map(|a| a.action.clone()).collect();
         let steps = self.envs.step(&actions)?;
         for (i, ((act, step), obs)) in acts.into_iter().zip(steps).zip(obs).enumerate() {

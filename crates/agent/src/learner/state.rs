@@ -1,6 +1,8 @@
 //! The state dict of a full checkpoint: which of [`Agent`]'s tensors and counters it holds,
-//! and what of the [`ReplayBuffer`] beside it (always its count of inserted transitions,
-//! saved as the manifest's `env_steps`; its rows when asked, as `replay.*` tensors).
+//! what of the [`ReplayBuffer`] beside it (always its count of inserted transitions,
+//! saved as the manifest's `env_steps`; its rows when asked, as `replay.*` tensors) and of
+//! the [`Behavior`] that acts for it (its sources' names and its act RNG stream, the
+//! manifest's `sources` and `act_rng`).
 //! The layout is that of format version 1 ([`FORMAT_VERSION`]), which existing run folders
 //! hold: changing what goes in here means a new format version.
 
@@ -11,6 +13,7 @@ use iob_config::AgentConfig;
 use rand_chacha::ChaCha8Rng;
 
 use super::Agent;
+use crate::behavior::Behavior;
 use crate::checkpoint::{
     CHECKPOINT_FORMAT, FORMAT_VERSION, Manifest, Owned, StateManifest, actor_tensors, adam_named,
     adam_tensors, export_actor_file, f32_bytes, named_mut_actor, owned, read_file, write_file,
@@ -28,16 +31,19 @@ fn architecture(cfg: &AgentConfig) -> (Vec<usize>, Vec<usize>, usize) {
 }
 
 impl Agent {
-    /// Writes a full checkpoint of this agent and the env step count of `replay` (the
-    /// transitions it has taken in); `include_replay` also stores `replay`'s rows, which
-    /// makes the resumed run continue exactly.
+    /// Writes a full checkpoint of this agent, the env step count of `replay` (the
+    /// transitions it has taken in) and the act stream of `behavior` (with its sources'
+    /// names); `include_replay` also stores `replay`'s rows, which makes the resumed run
+    /// continue exactly.
     pub fn save_checkpoint(
         &self,
         path: &Path,
         replay: &ReplayBuffer,
+        behavior: &Behavior,
         include_replay: bool,
     ) -> Result<()> {
         self.check_replay(replay)?;
+        behavior.check_agent(self)?;
         let mut tensors = actor_tensors(&self.actor)?;
         for (n, t) in self
             .critics
@@ -66,7 +72,6 @@ impl Agent {
         } else {
             None
         };
-        let (update_rng, act_rng) = self.rng_states();
         let manifest = Manifest {
             format: CHECKPOINT_FORMAT.into(),
             format_version: FORMAT_VERSION,
@@ -76,7 +81,7 @@ impl Agent {
             config: self.cfg.clone(),
             state: Some(StateManifest {
                 seed: self.seed,
-                sources: self.source_names(),
+                sources: behavior.source_names(),
                 updates: self.updates,
                 env_steps: replay.inserted(),
                 adam_steps: [
@@ -84,8 +89,8 @@ impl Agent {
                     self.critic_opt.step,
                     self.alpha_opt.step,
                 ],
-                update_rng: RngState::of(update_rng),
-                act_rng: RngState::of(act_rng),
+                update_rng: RngState::of(self.update_rng()),
+                act_rng: RngState::of(behavior.rng()),
                 replay: replay_rows,
             }),
         };
@@ -93,11 +98,17 @@ impl Agent {
     }
 
     /// Restores a full checkpoint into this agent (built with the same config, sizes and
-    /// sources) and `replay`: its count of inserted transitions always, its rows when the
-    /// checkpoint has them (otherwise it keeps what it holds). Nothing is changed unless
-    /// everything matches.
-    pub fn load_checkpoint(&mut self, path: &Path, replay: &mut ReplayBuffer) -> Result<()> {
+    /// number of sources), `replay` (its count of inserted transitions always, its rows when
+    /// the checkpoint has them; otherwise it keeps what it holds) and `behavior` (its act
+    /// stream). Nothing is changed unless everything matches.
+    pub fn load_checkpoint(
+        &mut self,
+        path: &Path,
+        replay: &mut ReplayBuffer,
+        behavior: &mut Behavior,
+    ) -> Result<()> {
         self.check_replay(replay)?;
+        behavior.check_agent(self)?;
         let f = read_file(path, CHECKPOINT_FORMAT)?;
         if f.manifest.format != CHECKPOINT_FORMAT {
             return Err(f.mismatch(format!(
@@ -118,13 +129,13 @@ impl Agent {
             .state
             .clone()
             .ok_or_else(|| f.mismatch("it has no training state".into()))?;
-        if state.sources.len() != self.sources.len() {
+        if state.sources.len() != self.sources {
             return Err(f.mismatch(format!(
                 "it was trained with {} source policies ({:?}), this agent has {} ({:?})",
                 state.sources.len(),
                 state.sources,
-                self.sources.len(),
-                self.source_names()
+                self.sources,
+                behavior.source_names()
             )));
         }
         if f.manifest.config != self.cfg {
@@ -144,12 +155,8 @@ impl Agent {
         // Validate everything before touching any tensor, the replay's rows included.
         let mut restored = None;
         if let Some((len, cursor)) = state.replay {
-            let mut from_file = ReplayBuffer::new(
-                replay.capacity(),
-                self.obs_dim,
-                self.act_dim,
-                self.sources.len(),
-            );
+            let mut from_file =
+                ReplayBuffer::new(replay.capacity(), self.obs_dim, self.act_dim, self.sources);
             let st = f.tensors();
             let widths: Vec<(&str, usize)> = from_file
                 .columns()
@@ -198,7 +205,7 @@ impl Agent {
         self.alpha_opt.step = state.adam_steps[2];
         self.updates = state.updates;
         self.update_rng = update_rng;
-        self.act_rng = act_rng;
+        behavior.set_rng(act_rng);
         self.seed = state.seed;
         if let Some(rows) = restored {
             *replay = rows;

@@ -1,6 +1,11 @@
 //! Shared helpers for the agent's integration tests: small networks on PointReach.
 
-use iob_agent::{Agent, ReplayBuffer, ScriptedSource, SourcePolicy, Transition};
+use std::ops::{Deref, DerefMut};
+use std::path::Path;
+
+use iob_agent::{
+    Act, Agent, Behavior, Mode, ReplayBuffer, Result, ScriptedSource, SourcePolicy, Transition,
+};
 use iob_config::{AgentConfig, Algorithm};
 use iob_env::{Environment, PointReach};
 use tch::Device;
@@ -45,15 +50,73 @@ pub fn sources_for(algorithm: Algorithm) -> Vec<Box<dyn SourcePolicy>> {
     }
 }
 
-pub fn agent(cfg: &AgentConfig, seed: u64) -> Agent {
+/// The learner and the behaviour role acting on its networks, wired as `iob train` wires
+/// them; it derefs to the [`Agent`].
+pub struct Learner {
+    pub agent: Agent,
+    pub behavior: Behavior,
+}
+
+impl Learner {
+    pub fn new(
+        cfg: &AgentConfig,
+        obs_dim: usize,
+        act_dim: usize,
+        sources: Vec<Box<dyn SourcePolicy>>,
+        seed: u64,
+    ) -> Result<Self> {
+        let behavior = Behavior::new(cfg, obs_dim, act_dim, sources, seed)?;
+        let agent = Agent::new(
+            cfg,
+            obs_dim,
+            act_dim,
+            behavior.source_count(),
+            Device::Cpu,
+            seed,
+        )?;
+        Ok(Self { agent, behavior })
+    }
+
+    pub fn act_batch(&mut self, obs: &[Vec<f64>], mode: Mode, env_step: u64) -> Result<Vec<Act>> {
+        self.behavior.act(&self.agent, obs, mode, env_step)
+    }
+
+    pub fn act(&mut self, obs: &[f64], mode: Mode, env_step: u64) -> Result<Act> {
+        Ok(self.act_batch(&[obs.to_vec()], mode, env_step)?.remove(0))
+    }
+
+    pub fn save_checkpoint(&self, path: &Path, replay: &ReplayBuffer, rows: bool) -> Result<()> {
+        self.agent
+            .save_checkpoint(path, replay, &self.behavior, rows)
+    }
+
+    pub fn load_checkpoint(&mut self, path: &Path, replay: &mut ReplayBuffer) -> Result<()> {
+        self.agent.load_checkpoint(path, replay, &mut self.behavior)
+    }
+}
+
+impl Deref for Learner {
+    type Target = Agent;
+    fn deref(&self) -> &Agent {
+        &self.agent
+    }
+}
+
+impl DerefMut for Learner {
+    fn deref_mut(&mut self) -> &mut Agent {
+        &mut self.agent
+    }
+}
+
+pub fn agent(cfg: &AgentConfig, seed: u64) -> Learner {
     // One intra-op thread per test: tests run in parallel on 2 cores.
     tch::set_num_threads(1);
-    Agent::new(cfg, 4, 2, sources_for(cfg.algorithm), Device::Cpu, seed).unwrap()
+    Learner::new(cfg, 4, 2, sources_for(cfg.algorithm), seed).unwrap()
 }
 
 /// Collects `steps` PointReach transitions explored by `agent` into `replay`; returns them.
 pub fn fill(
-    agent: &mut Agent,
+    agent: &mut Learner,
     replay: &mut ReplayBuffer,
     steps: usize,
     seed: u64,
@@ -62,9 +125,7 @@ pub fn fill(
     let mut env = PointReach::new(seed);
     let mut obs = env.reset().unwrap();
     for _ in 0..steps {
-        let act = agent
-            .act(&obs, iob_agent::Mode::Explore, replay.inserted())
-            .unwrap();
+        let act = agent.act(&obs, Mode::Explore, replay.inserted()).unwrap();
         let step = env.step(&act.action).unwrap();
         let ended = step.truncated || step.terminated;
         let t = Transition {

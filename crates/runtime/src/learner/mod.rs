@@ -36,7 +36,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
-use iob_agent::{Agent, ReplayBuffer, TransitionRows};
+use iob_agent::{Agent, Behavior, ReplayBuffer, TransitionRows};
 use iob_config::RunConfig;
 use iob_env::Environment;
 use iob_proto::v1;
@@ -131,6 +131,10 @@ struct Learner {
     config: RunConfig,
     run: RunDir,
     agent: Agent,
+    /// The sources (checked against the task here, named in the status and the CSVs) and
+    /// the act stream a checkpoint carries. This process does not act: its actors run
+    /// their own [`iob_agent::BehaviorPolicy`].
+    behavior: Behavior,
     /// What the actors' batches go into and the updates sample from; its insert count is
     /// the env step.
     replay: ReplayBuffer,
@@ -169,15 +173,11 @@ impl Learner {
             action_dim: act_dim,
             num_sources: sources.len(),
         };
-        let mut agent = Agent::new(
-            &config.agent,
-            obs_dim,
-            act_dim,
-            sources,
-            device,
-            config.run.seed,
-        )
-        .context("cannot build the agent")?;
+        let (cfg, seed) = (&config.agent, config.run.seed);
+        let mut behavior = Behavior::new(cfg, obs_dim, act_dim, sources, seed)
+            .context("cannot build the behaviour policy")?;
+        let mut agent = Agent::new(cfg, obs_dim, act_dim, shape.num_sources, device, seed)
+            .context("cannot build the agent")?;
         let mut replay = agent.new_replay();
         let d = &config.distributed;
         let mut counters = LearnerCounters {
@@ -193,7 +193,7 @@ impl Learner {
         let mut resumed_from = None;
         if let Some(path) = &checkpoint {
             agent
-                .load_checkpoint(path, &mut replay)
+                .load_checkpoint(path, &mut replay, &mut behavior)
                 .with_context(|| format!("cannot resume from {}", path.display()))?;
             counters = read_counters(&run.checkpoints(), replay.inserted(), agent.updates())?;
             counters.limiter = counters.limiter.clone().with_settings_of(&config);
@@ -260,12 +260,13 @@ impl Learner {
                 )
             })?;
         write_atomic(&run.root().join(ADDR_FILE), local.to_string().as_bytes())?;
-        let candidate_names = candidate_columns(&agent);
+        let candidate_names = candidate_columns(&behavior);
         let end = RunEnd::new(&config, &run, eval_env, LEARNER_STATE)?;
         Ok(Self {
             config,
             run,
             agent,
+            behavior,
             replay,
             end,
             counters,
@@ -366,7 +367,7 @@ impl Learner {
 
     fn publish_status(&self, rates: (f64, f64)) {
         let c = &self.counters;
-        let mut names = self.agent.source_names();
+        let mut names = self.behavior.source_names();
         names.push("target".into());
         let reply = v1::StatusReply {
             env_steps: c.env_steps,
@@ -509,9 +510,13 @@ impl Learner {
             // `run.stop_at_success` is honoured by `iob train` only.
             stopped_at_success: false,
         };
-        let run = self
-            .end
-            .finish(&mut self.agent, &self.replay, &mut self.counters, &outcome)?;
+        let run = self.end.finish(
+            &mut self.agent,
+            &self.replay,
+            &self.behavior,
+            &mut self.counters,
+            &outcome,
+        )?;
         self.publish_status(rates.tick(run.env_steps, self.agent.updates()));
         let summary = LearnerSummary {
             run,
@@ -598,8 +603,12 @@ impl Learner {
     /// leaves a pair that `--resume` can use.
     fn checkpoint(&mut self) -> Result<()> {
         self.counters.updates = self.agent.updates();
-        self.end
-            .checkpoint(&self.agent, &self.replay, &mut self.counters)
+        self.end.checkpoint(
+            &self.agent,
+            &self.replay,
+            &self.behavior,
+            &mut self.counters,
+        )
     }
 }
 
@@ -634,7 +643,7 @@ mod tests {
             replay_capacity: 32,
             ..AgentConfig::default()
         };
-        let agent = Agent::new(&cfg, 2, 1, Vec::new(), tch::Device::Cpu, 0).unwrap();
+        let agent = Agent::new(&cfg, 2, 1, 0, tch::Device::Cpu, 0).unwrap();
         let t = Transition {
             obs: vec![0.0; 2],
             action: vec![0.0],
