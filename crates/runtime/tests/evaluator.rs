@@ -2,6 +2,8 @@
 //! evaluations give, byte for byte (point task, SAC), with and without
 //! `run.stop_at_success`.
 
+mod common;
+
 use std::path::Path;
 
 use iob_config::{EvaluatorMode, RunConfig};
@@ -20,16 +22,9 @@ fn config(evaluator: EvaluatorMode, stop_at_success: Option<f64>) -> RunConfig {
         [env]
         task = "point-reach"
         envs_per_actor = 2
-        [agent]
-        algorithm = "sac"
-        actor_hidden = [64, 64]
-        critic_hidden = [64, 64]
-        critics = 2
-        batch_size = 128
-        random_steps = 500
-        replay_capacity = 10_000
     "#;
-    let mut c = RunConfig::parse(text, Path::new("evaluator.toml")).unwrap();
+    let text = format!("{text}{}", common::POINT_SAC_AGENT);
+    let mut c = RunConfig::parse(&text, Path::new("evaluator.toml")).unwrap();
     c.run.evaluator = evaluator;
     c.run.stop_at_success = stop_at_success;
     c

@@ -1,6 +1,8 @@
 //! `run.stop_at_success`: the trainer stops at the first evaluation that reaches it, and
 //! trains for the whole budget when no evaluation can (point task, SAC).
 
+mod common;
+
 use iob_config::RunConfig;
 use iob_runtime::{TrainOptions, train};
 
@@ -18,15 +20,9 @@ fn config(eval_every: u64, stop: f64) -> RunConfig {
         stop_at_success = {stop}
         [env]
         task = "point-reach"
-        [agent]
-        algorithm = "sac"
-        actor_hidden = [64, 64]
-        critic_hidden = [64, 64]
-        critics = 2
-        batch_size = 128
-        random_steps = 500
-        replay_capacity = 10_000
-    "#
+        {agent}
+    "#,
+        agent = common::POINT_SAC_AGENT
     );
     RunConfig::parse(&text, std::path::Path::new("stop.toml")).unwrap()
 }

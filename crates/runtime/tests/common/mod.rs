@@ -8,6 +8,20 @@ use std::time::{Duration, Instant};
 
 use iob_transport::{Shape, TransitionBatch, TransitionRef};
 
+/// The `[agent]` section of the small point-task SAC runs of the trainer tests
+/// (`evaluator.rs`, `stop_at_success.rs`): fast, and it reaches success within a few
+/// thousand steps.
+pub const POINT_SAC_AGENT: &str = r#"
+[agent]
+algorithm = "sac"
+actor_hidden = [64, 64]
+critic_hidden = [64, 64]
+critics = 2
+batch_size = 128
+random_steps = 500
+replay_capacity = 10_000
+"#;
+
 /// Transitions per test batch.
 pub const BATCH: usize = 50;
 
