@@ -842,3 +842,46 @@ fn sigterm_stops_a_launch_cleanly_with_a_final_checkpoint() {
         assert!(!alive, "process {pid} outlived the launcher");
     }
 }
+
+/// The processes that use sockets keep SIGPIPE ignored: tokio writes to a socket whose peer
+/// has gone with a plain write(2), and at the signal's default such a process is killed
+/// instead of seeing the error (a learner was, at the end of a run, as an actor went away).
+#[test]
+fn the_learner_and_the_actor_ignore_sigpipe() {
+    let _serial = serial();
+    let (dir, cfg, run) = setup("sigpipe", "grpc", 1_000_000, "");
+    let mut learner = spawn(
+        iob()
+            .args(["learner", "--listen", "127.0.0.1:0", "--config"])
+            .arg(&cfg)
+            .arg("--out")
+            .arg(&run),
+        &dir.path().join("learner.log"),
+    );
+    let addr = wait_for_file(&run.join("learner.addr"), Duration::from_secs(60));
+    let mut actor = spawn(
+        iob()
+            .args(["actor", "--id", "a0", "--give-up-after", "60"])
+            .args(["--learner", &addr, "--config"])
+            .arg(&cfg),
+        &dir.path().join("actor.log"),
+    );
+    // Both are past their start once the actor has registered with the learner.
+    wait_for_status(&addr, Duration::from_secs(60), "a connected actor", |s| {
+        s["actors_connected"].as_u64() >= Some(1)
+    });
+    for (role, process) in [("learner", &mut learner), ("actor", &mut actor)] {
+        let status =
+            std::fs::read_to_string(format!("/proc/{}/status", process.child().id())).unwrap();
+        let ignored = status
+            .lines()
+            .find_map(|l| l.strip_prefix("SigIgn:"))
+            .map(|mask| u64::from_str_radix(mask.trim(), 16).unwrap())
+            .unwrap();
+        const SIGPIPE: u32 = 13; // on Linux
+        assert!(
+            ignored & (1 << (SIGPIPE - 1)) != 0,
+            "the {role} does not ignore SIGPIPE (SigIgn {ignored:#x})"
+        );
+    }
+}

@@ -59,12 +59,34 @@ enum Command {
     Sources(sources_cmd::SourcesCommand),
 }
 
+impl Command {
+    /// Whether the command talks over sockets (gRPC): tokio writes to a socket whose peer
+    /// has gone with a plain write(2), so with SIGPIPE at its default such a process would
+    /// be killed by the signal instead of seeing the error (a learner did, at the end of a
+    /// run, when an actor disconnected while a reply was being written).
+    fn uses_sockets(&self) -> bool {
+        matches!(
+            self,
+            Command::Learner(_)
+                | Command::Actor(_)
+                | Command::Launch(_)
+                | Command::Status(_)
+                | Command::Bench(_)
+        )
+    }
+}
+
 fn main() -> std::process::ExitCode {
-    // `iob ... | head` must end quietly when the reader goes away, as other command-line
-    // tools do, not panic in println!: Rust ignores SIGPIPE by default.
-    // SAFETY: restoring a signal's default disposition before any thread starts.
-    unsafe {
-        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    let cli = Cli::parse();
+    // `iob report ... | head` must end quietly when the reader goes away, as other
+    // command-line tools do, not panic in println!: Rust ignores SIGPIPE by default. The
+    // commands that use sockets keep it ignored (see `Command::uses_sockets`).
+    if !cli.command.uses_sockets() {
+        // SAFETY: restoring a signal's default disposition before any thread starts
+        // (argument parsing starts none).
+        unsafe {
+            libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+        }
     }
     // A bug must still read as a message, not a backtrace; RUST_BACKTRACE=1 brings it back.
     if std::env::var_os("RUST_BACKTRACE").is_none() {
@@ -74,7 +96,6 @@ fn main() -> std::process::ExitCode {
             );
         }));
     }
-    let cli = Cli::parse();
     logging::init(&cli.log);
     match run(cli.command) {
         Ok(()) => std::process::ExitCode::SUCCESS,
