@@ -120,6 +120,31 @@ fn spawn(cmd: &mut Command, log: &Path) -> Guard {
     ))
 }
 
+/// `iob learner` on a free local port into `run`, and the address it serves on.
+fn spawn_learner(cfg: &Path, run: &Path, log: &Path) -> (Guard, String) {
+    let learner = spawn(
+        iob()
+            .args(["learner", "--listen", "127.0.0.1:0", "--config"])
+            .arg(cfg)
+            .arg("--out")
+            .arg(run),
+        log,
+    );
+    let addr = wait_for_file(&run.join("learner.addr"), Duration::from_secs(60));
+    (learner, addr)
+}
+
+/// `iob actor` "a0" feeding the learner at `addr` (it gives up after 60 s without one).
+fn spawn_actor(cfg: &Path, addr: &str, log: &Path) -> Guard {
+    spawn(
+        iob()
+            .args(["actor", "--id", "a0", "--give-up-after", "60"])
+            .args(["--learner", addr, "--config"])
+            .arg(cfg),
+        log,
+    )
+}
+
 /// `iob launch` with 2 actors and `--json`, its output in `<dir>/launch.out`.
 fn spawn_launch(dir: &Path, cfg: &Path, run: &Path, status_every: &str) -> Guard {
     spawn(
@@ -406,30 +431,8 @@ fn a_stopped_learner_resumes_from_its_checkpoint_and_the_actor_reconnects_iceory
 fn resume_with(transport: &str) {
     let total = 1600;
     let (dir, cfg, run) = setup(&format!("resume-{transport}"), transport, total, "");
-    let mut learner = spawn(
-        iob()
-            .args(["learner", "--listen", "127.0.0.1:0", "--config"])
-            .arg(&cfg)
-            .arg("--out")
-            .arg(&run),
-        &dir.path().join("learner1.log"),
-    );
-    let addr = wait_for_file(&run.join("learner.addr"), Duration::from_secs(60));
-    let mut actor = spawn(
-        iob()
-            .args([
-                "actor",
-                "--id",
-                "a0",
-                "--give-up-after",
-                "60",
-                "--learner",
-                &addr,
-                "--config",
-            ])
-            .arg(&cfg),
-        &dir.path().join("actor.log"),
-    );
+    let (mut learner, addr) = spawn_learner(&cfg, &run, &dir.path().join("learner1.log"));
+    let mut actor = spawn_actor(&cfg, &addr, &dir.path().join("actor.log"));
     let first = wait_for_status(&addr, Duration::from_secs(60), "500 env steps", |s| {
         steps(s) >= 500
     });
@@ -850,22 +853,8 @@ fn sigterm_stops_a_launch_cleanly_with_a_final_checkpoint() {
 fn the_learner_and_the_actor_ignore_sigpipe() {
     let _serial = serial();
     let (dir, cfg, run) = setup("sigpipe", "grpc", 1_000_000, "");
-    let mut learner = spawn(
-        iob()
-            .args(["learner", "--listen", "127.0.0.1:0", "--config"])
-            .arg(&cfg)
-            .arg("--out")
-            .arg(&run),
-        &dir.path().join("learner.log"),
-    );
-    let addr = wait_for_file(&run.join("learner.addr"), Duration::from_secs(60));
-    let mut actor = spawn(
-        iob()
-            .args(["actor", "--id", "a0", "--give-up-after", "60"])
-            .args(["--learner", &addr, "--config"])
-            .arg(&cfg),
-        &dir.path().join("actor.log"),
-    );
+    let (mut learner, addr) = spawn_learner(&cfg, &run, &dir.path().join("learner.log"));
+    let mut actor = spawn_actor(&cfg, &addr, &dir.path().join("actor.log"));
     // Both are past their start once the actor has registered with the learner.
     wait_for_status(&addr, Duration::from_secs(60), "a connected actor", |s| {
         s["actors_connected"].as_u64() >= Some(1)
