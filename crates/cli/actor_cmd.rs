@@ -27,6 +27,10 @@ pub struct ActorArgs {
     /// Times this actor was restarted before (seeds: a restart draws new episodes).
     #[arg(long, value_name = "N", default_value_t = 0)]
     pub incarnation: u32,
+    /// Shared secret to present to the learner, instead of distributed.token (prefer the
+    /// environment variable: a command line is visible to every user of the host).
+    #[arg(long, env = "IOB_TOKEN", hide_env_values = true, value_name = "TOKEN")]
+    pub token: Option<String>,
     /// Benchmarks only: pack batches but drop them instead of sending.
     #[arg(long, hide = true)]
     pub discard_batches: bool,
@@ -36,7 +40,10 @@ pub struct ActorArgs {
 }
 
 pub fn run(args: ActorArgs) -> Result<()> {
-    let config = RunConfig::load(&args.config)?;
+    let mut config = RunConfig::load(&args.config)?;
+    if let Some(token) = args.token.clone().filter(|t| !t.is_empty()) {
+        config.distributed.token = token;
+    }
     let options = ActorOptions {
         learner: args.learner.clone(),
         id: args.id.clone(),

@@ -1,6 +1,6 @@
 //! `iob learner`: the learner of a distributed run (replay, updates, weights, status).
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use iob_config::RunConfig;
@@ -17,6 +17,15 @@ pub struct LearnerArgs {
     /// Continue the run in this folder from its latest checkpoint (its config.toml is used).
     #[arg(long, value_name = "RUN_DIR", conflicts_with = "config")]
     pub resume: Option<PathBuf>,
+    /// With --out: when that folder already holds a checkpoint, resume from it instead of
+    /// starting over (for schedulers that requeue or restart the learner: Slurm,
+    /// Kubernetes). Its stored config must then equal --config's.
+    #[arg(long, requires = "out")]
+    pub or_resume: bool,
+    /// Shared secret actors must present, instead of distributed.token (prefer the
+    /// environment variable: a command line is visible to every user of the host).
+    #[arg(long, env = "IOB_TOKEN", hide_env_values = true, value_name = "TOKEN")]
+    pub token: Option<String>,
     /// Address to serve on instead of distributed.listen (port 0: any free port; the
     /// bound address is written to <run>/learner.addr).
     #[arg(long, value_name = "ADDR")]
@@ -32,20 +41,53 @@ pub struct LearnerArgs {
     pub ingest_only: bool,
 }
 
+fn has_checkpoint(run_dir: &Path) -> bool {
+    run_dir
+        .join("checkpoints")
+        .join(iob_runtime::run_end::LATEST)
+        .is_file()
+}
+
+/// A requeued job must continue the run it started, not a different one under its name.
+fn same_config(config: &RunConfig, path: &Path, run_dir: &Path) -> Result<()> {
+    let stored_path = run_dir.join("config.toml");
+    let stored = RunConfig::load(&stored_path)?;
+    anyhow::ensure!(
+        stored.to_toml() == config.to_toml(),
+        "--or-resume: {} holds a run of another configuration than {} ({} differs); \
+         give --out a new folder, or resume it with --resume {}",
+        run_dir.display(),
+        path.display(),
+        stored_path.display(),
+        run_dir.display()
+    );
+    Ok(())
+}
+
 pub fn run(args: LearnerArgs) -> Result<()> {
     let options = LearnerOptions {
         out: args.out.clone(),
         listen: args.listen.clone(),
         progress: args.progress,
         ingest_only: args.ingest_only,
+        token: args.token.clone(),
     };
     let summary = match (&args.config, &args.resume) {
         (_, Some(dir)) => resume_learner(dir, &options)
             .with_context(|| format!("resuming the learner from {} failed", dir.display()))?,
         (Some(path), None) => {
             let config = RunConfig::load(path)?;
-            run_learner(&config, &options)
-                .with_context(|| format!("the learner for {} failed", path.display()))?
+            match args.out.as_deref().filter(|_| args.or_resume) {
+                Some(dir) if has_checkpoint(dir) => {
+                    same_config(&config, path, dir)?;
+                    tracing::info!(run_dir = %dir.display(), "a checkpoint is there: resuming (--or-resume)");
+                    resume_learner(dir, &options).with_context(|| {
+                        format!("resuming the learner from {} failed", dir.display())
+                    })?
+                }
+                _ => run_learner(&config, &options)
+                    .with_context(|| format!("the learner for {} failed", path.display()))?,
+            }
         }
         (None, None) => unreachable!("clap requires --config or --resume"),
     };

@@ -72,6 +72,7 @@ fn bad_batches_are_refused_counted_and_kept_out_of_replay() {
         listen: None,
         progress: false,
         ingest_only: false,
+        token: None,
     };
     let learner = std::thread::spawn(move || run_learner(&config(), &options));
     let addr = wait_for_addr(&out);

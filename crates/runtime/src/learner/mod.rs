@@ -84,6 +84,9 @@ pub struct LearnerOptions {
     /// pipeline costs the actors, without the learning). The rate limiter then never
     /// holds the actors back.
     pub ingest_only: bool,
+    /// The shared secret actors must present, instead of `distributed.token` (`--token` /
+    /// `IOB_TOKEN`, e.g. from a Kubernetes Secret). Not written into the run folder.
+    pub token: Option<String>,
 }
 
 /// `summary.json` of a distributed run: the trainer's summary plus the deployment.
@@ -210,7 +213,11 @@ impl Learner {
         );
         let shared = Arc::new(LearnerShared::new(session_id));
         let mut server_config = GrpcServerConfig::new(listen, shape);
-        server_config.token = (!d.token.is_empty()).then(|| d.token.clone());
+        server_config.token = options
+            .token
+            .clone()
+            .filter(|t| !t.is_empty())
+            .or_else(|| (!d.token.is_empty()).then(|| d.token.clone()));
         server_config.shutdown_grace = Duration::from_secs(2);
         // Listening while the checkpoint loads, so that schedulers see the learner start
         // (health NOT_SERVING) and actors wait (Register / Status answer UNAVAILABLE).
