@@ -1,9 +1,11 @@
 #!/usr/bin/env bash
-# Installs what iob needs to build and run, idempotently:
+# Installs what iob needs to build, run and test, idempotently:
 #   - a Python venv (outside the checkout) with libtorch (torch==2.13.0, for tch 0.26),
 #     libmujoco 3.17.0 (for mujoco-rs 7.0.0+mj-3.17.0) and the Meta-World 3.1.1 reference;
 #   - a folder holding a `libmujoco.so` link for mujoco-rs' dynamic linking;
-#   - `.cargo/config.toml` (git-ignored), so plain `cargo` builds and runs with no exports.
+#   - `.cargo/config.toml` (git-ignored), so plain `cargo` builds and runs with no exports;
+#   - the test tools: Python clients and linters (deploy/requirements-test.txt) in the venv,
+#     and munge + Slurm from Debian's packages for tests/slurm.rs (as root, with apt-get).
 # The venv lives in $IOB_CACHE_DIR (default ~/.cache/iob) under a name derived from the
 # pinned requirements, so a fresh clone or a CI run reuses it when the pins are unchanged.
 #
@@ -88,6 +90,20 @@ if [[ ! -f "$test_stamp" ]]; then
   step "installing test clients (deploy/requirements-test.txt)"
   "$venv/bin/python" -m pip install --quiet --no-deps -r "$test_pins"
   touch "$test_stamp"
+fi
+
+# Test services: munge and Slurm (tests/slurm.rs brings up a two-node cluster on this
+# machine), from Debian's packages, when they are missing and can be installed (root, apt).
+if [[ ! -x /usr/sbin/slurmctld || ! -x /usr/sbin/slurmd || ! -x /usr/sbin/munged ]]; then
+  if [[ "$(id -u)" == 0 ]] && command -v apt-get >/dev/null; then
+    step "installing munge and Slurm (Debian packages) for tests/slurm.rs"
+    export DEBIAN_FRONTEND=noninteractive
+    apt-get update -qq
+    apt-get install -y -qq --no-install-recommends munge slurmctld slurmd slurm-client >/dev/null
+  else
+    step "warning: Slurm is missing and cannot be installed here (needs root and apt-get);" \
+      "tests/slurm.rs will fail: install munge slurmctld slurmd slurm-client"
+  fi
 fi
 
 site="$("$venv/bin/python" -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')"
