@@ -262,6 +262,16 @@ struct Actor {
     view: RunView,
     episode: Vec<(f64, bool, u32)>,
     report: ActorReport,
+    /// Jitter of the shared-memory transport's waits for an absent learner (gRPC's client
+    /// has its own jittered backoff): OS entropy, so that actors restarted together by a
+    /// supervisor do not poll a restarted learner in lockstep. Never touches what is learned.
+    retry_jitter: rand::rngs::StdRng,
+}
+
+/// The wait between two status polls of an absent learner over iceoryx2: uniform in
+/// [100, 300) ms (mean 200 ms, the unjittered period it replaces).
+fn iceoryx2_retry_wait(rng: &mut impl rand::Rng) -> Duration {
+    Duration::from_millis(rng.random_range(100..300))
 }
 
 /// Runs one actor until the run is over or it is interrupted.
@@ -330,6 +340,7 @@ pub fn run_actor(config: &RunConfig, options: &ActorOptions) -> Result<ActorRepo
             weights_version: 0,
             exit: String::new(),
         },
+        retry_jitter: rand::SeedableRng::from_os_rng(),
     };
     actor.run()
 }
@@ -585,7 +596,7 @@ impl Actor {
                 && self.view.reachable_at.elapsed() >= SESSION_CHECK_MAX_AGE
                 && !self.poll_status(false)?
             {
-                std::thread::sleep(Duration::from_millis(200));
+                std::thread::sleep(iceoryx2_retry_wait(&mut self.retry_jitter));
                 continue;
             }
             if self.view.over {
@@ -653,6 +664,27 @@ mod tests {
         // Not the trainer's first boundary seed, nor the first evaluation's.
         assert_ne!(actor_seed(7, 0, 0), boundary_seed(7, 0));
         assert_ne!(actor_seed(7, 0, 0), boundary_seed(7 ^ 0xE7A1, 0));
+    }
+
+    #[test]
+    fn sixteen_actors_polling_over_iceoryx2_spread_their_retries() {
+        // Each actor's first five waits after the learner went away, as 16 actors restarted
+        // together would draw them (OS-seeded, as in `run_actor`).
+        let mut rngs: Vec<rand::rngs::StdRng> =
+            (0..16).map(|_| rand::SeedableRng::from_os_rng()).collect();
+        for round in 0..5 {
+            let waits: Vec<u128> = rngs
+                .iter_mut()
+                .map(|rng| iceoryx2_retry_wait(rng).as_millis())
+                .collect();
+            assert!(waits.iter().all(|w| (100..300).contains(w)), "{waits:?}");
+            let distinct: std::collections::HashSet<_> = waits.iter().collect();
+            // 16 draws from 200 values: all equal has probability 200^-15; fewer than 8
+            // distinct values is also vanishingly rare.
+            assert!(distinct.len() >= 8, "round {round}: {waits:?}");
+            let spread = waits.iter().max().unwrap() - waits.iter().min().unwrap();
+            assert!(spread >= 50, "round {round}: {waits:?}");
+        }
     }
 
     #[test]
