@@ -195,8 +195,9 @@ fn the_sbatch_job_runs_is_requeued_resumes_and_finishes() {
         &["update", &format!("JobId={job_id}"), "StartTime=now"],
     );
 
-    // The resumed learner answers `iob status` on the learner's node address.
-    let addr = format!("{}:{port}", common_host());
+    // The resumed learner answers `iob status` on its node's address (NodeAddr: loopback
+    // for the test nodes, which the script read from `scontrol show node`).
+    let addr = format!("127.0.0.1:{port}");
     let mut status = Value::Null;
     wait_until(
         Duration::from_secs(120),
@@ -256,10 +257,4 @@ fn the_sbatch_job_runs_is_requeued_resumes_and_finishes() {
     assert_eq!(summary["interrupted"], false, "{summary}");
     assert_eq!(summary["transport"], "grpc", "{summary}");
     assert!(status["actors_connected"].as_u64().is_some(), "{status}");
-}
-
-/// The node address the cluster gives both nodes: this host's short name.
-fn common_host() -> String {
-    let out = Command::new("hostname").arg("-s").output().unwrap();
-    String::from_utf8_lossy(&out.stdout).trim().to_owned()
 }

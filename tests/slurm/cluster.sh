@@ -34,7 +34,7 @@ munged --force --key-file "$dir/munge/munge.key" --socket "$dir/munge/munge.sock
 
 cat > "$dir/slurm.conf" <<CONF
 ClusterName=iobtest
-SlurmctldHost=$host
+SlurmctldHost=$host(127.0.0.1)
 SlurmctldPort=$(free_port)
 AuthType=auth/munge
 CredType=cred/munge
@@ -60,8 +60,8 @@ JobCompType=jobcomp/none
 ReturnToService=2
 KillWait=30
 MinJobAge=3600
-NodeName=n0 NodeHostname=$host NodeAddr=$host Port=$(free_port) $hw RealMemory=4000 State=UNKNOWN
-NodeName=n1 NodeHostname=$host NodeAddr=$host Port=$(free_port) $hw RealMemory=4000 State=UNKNOWN
+NodeName=n0 NodeHostname=$host NodeAddr=127.0.0.1 Port=$(free_port) $hw RealMemory=4000 State=UNKNOWN
+NodeName=n1 NodeHostname=$host NodeAddr=127.0.0.1 Port=$(free_port) $hw RealMemory=4000 State=UNKNOWN
 PartitionName=test Nodes=ALL Default=YES MaxTime=INFINITE State=UP
 CONF
 export SLURM_CONF="$dir/slurm.conf"
