@@ -88,6 +88,20 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
                         .map(|a| format!(" (agrees with fp32 on {:.2}% of states)", 100.0 * a))
                         .unwrap_or_default()
                 );
+                let p = &report.gflop_by_phase;
+                println!(
+                    "  {:.1} GFLOP per update (TD target {:.1}, critics {:.1}, actor {:.1}, guidance {:.1}): \
+                     {:.0} GFLOP/s, {:.2} of this process's fp32 GEMM rate ({:.0} GFLOP/s; bf16 {:.0})",
+                    report.gflop_per_update,
+                    p.td_target,
+                    p.critics,
+                    p.actor,
+                    p.guidance,
+                    report.achieved_gflops,
+                    report.fraction_of_fp32_gemm,
+                    report.fp32_gemm_gflops,
+                    report.bf16_gemm_gflops,
+                );
             }
             Ok(())
         }

@@ -31,6 +31,127 @@ pub struct BenchReport {
     pub guidance_precision: Precision,
     /// With bf16: fraction of states where bf16 scoring picks the same guidance as fp32.
     pub guidance_agreement: Option<f64>,
+    /// Arithmetic of one update counted from the sizes ([`UpdateFlops`]), in GFLOP.
+    pub gflop_per_update: f64,
+    /// Its split by phase, in GFLOP.
+    pub gflop_by_phase: UpdateFlops,
+    /// `gflop_per_update` × updates/s: the arithmetic rate the update achieves.
+    pub achieved_gflops: f64,
+    /// This process's fp32 and bf16 GEMM rates on the same device and threads (square
+    /// matrices of 1024), measured right after the updates: the ceilings to compare with.
+    pub fp32_gemm_gflops: f64,
+    pub bf16_gemm_gflops: f64,
+    /// `achieved_gflops / fp32_gemm_gflops`.
+    pub fraction_of_fp32_gemm: f64,
+}
+
+/// Floating-point operations of one update (eqs. 3-7, Algorithm 2 lines 13-19), counted
+/// from the layer sizes: a dense layer costs 2·rows·in·out forward, twice that backward
+/// (input and weight gradients); elementwise work is left out (it is a few percent at
+/// these widths). The critics' first layer is split into a state part, computed once per
+/// state, and an action part per action, as the ensemble computes it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct UpdateFlops {
+    /// TD target (no grad): π(·|s') on K·B next states, the K target critics on them.
+    pub td_target: f64,
+    /// Each critic's forward and backward on its own B transitions.
+    pub critics: f64,
+    /// The actor's SAC loss: π on B states, the K frozen critics forward and back to the
+    /// action (no weight gradients), the actor's backward.
+    pub actor: f64,
+    /// Eq. 6 (no grad): the K critics on (n + 1)·M sampled actions at each of B states.
+    pub guidance: f64,
+}
+
+impl UpdateFlops {
+    /// The count for an update with these sizes; `guidance` false for SAC and for updates
+    /// before guidance starts.
+    #[allow(clippy::too_many_arguments)]
+    pub fn count(
+        obs_dim: usize,
+        act_dim: usize,
+        actor_hidden: &[usize],
+        critic_hidden: &[usize],
+        critics: usize,
+        batch: usize,
+        sources: usize,
+        samples: usize,
+        guidance: bool,
+    ) -> Self {
+        let (d, a, k, b) = (obs_dim as f64, act_dim as f64, critics as f64, batch as f64);
+        // Σ in·out over a net's layers.
+        let macs = |input: f64, hidden: &[usize], output: f64| {
+            let mut widths = vec![input];
+            widths.extend(hidden.iter().map(|&h| h as f64));
+            widths.push(output);
+            widths.windows(2).map(|w| w[0] * w[1]).sum::<f64>()
+        };
+        let actor = macs(d, actor_hidden, 2.0 * a);
+        let h1 = critic_hidden.first().copied().unwrap_or(1) as f64;
+        let critic_state = d * h1;
+        let critic_rest = macs(d + a, critic_hidden, 1.0) - critic_state;
+        // All K members forward on `states` states and `rows` (state, action) rows.
+        let critic_fwd =
+            |states: f64, rows: f64| 2.0 * k * (states * critic_state + rows * critic_rest);
+        let actor_fwd = |rows: f64| 2.0 * rows * actor;
+        let td_target = actor_fwd(k * b) + critic_fwd(k * b, k * b);
+        // Member k on its own B rows: K·B rows in all, forward + backward = 3× forward.
+        let critics_step = 3.0 * critic_fwd(b, b);
+        // Frozen critics: forward, and the input gradient (about one forward) to the action.
+        let actor_step = 3.0 * actor_fwd(b) + 2.0 * critic_fwd(b, b);
+        let c = (sources + 1) as f64;
+        let guidance_scoring = if guidance && sources > 0 {
+            critic_fwd(b, c * samples as f64 * b)
+        } else {
+            0.0
+        };
+        Self {
+            td_target,
+            critics: critics_step,
+            actor: actor_step,
+            guidance: guidance_scoring,
+        }
+    }
+
+    pub fn total(&self) -> f64 {
+        self.td_target + self.critics + self.actor + self.guidance
+    }
+
+    fn scaled(&self, by: f64) -> Self {
+        Self {
+            td_target: self.td_target * by,
+            critics: self.critics * by,
+            actor: self.actor * by,
+            guidance: self.guidance * by,
+        }
+    }
+}
+
+/// GFLOP/s of `n`×`n` by `n`×`n` matrix products in `kind` on `device` (median of 5
+/// rounds after one warm-up), with the process's current intra-op threads.
+pub fn gemm_gflops(n: i64, kind: tch::Kind, device: Device) -> f64 {
+    let x = tch::Tensor::randn([n, n], (kind, device));
+    let y = tch::Tensor::randn([n, n], (kind, device));
+    let sync = || {
+        if let Device::Cuda(i) = device {
+            tch::Cuda::synchronize(i as i64);
+        }
+    };
+    let _ = x.mm(&y);
+    sync();
+    let mut rates: Vec<f64> = (0..5)
+        .map(|_| {
+            let start = Instant::now();
+            let reps = 4;
+            for _ in 0..reps {
+                let _ = x.mm(&y);
+            }
+            sync();
+            2.0 * (n * n * n) as f64 * reps as f64 / start.elapsed().as_secs_f64() / 1e9
+        })
+        .collect();
+    rates.sort_by(f64::total_cmp);
+    rates[rates.len() / 2]
 }
 
 /// Fraction of the states of `replay` (`batches` actor minibatches) at which eq. 6 scored
@@ -150,6 +271,20 @@ pub fn bench_learner(
     }
     times.sort_by(f64::total_cmp);
     let median = times[times.len() / 2];
+    let flops = UpdateFlops::count(
+        obs_dim,
+        act_dim,
+        &cfg.actor_hidden,
+        &cfg.critic_hidden,
+        critics,
+        batch,
+        sources,
+        samples,
+        true,
+    );
+    let gflop = flops.total() / 1e9;
+    let fp32_gemm = gemm_gflops(1024, tch::Kind::Float, device);
+    let bf16_gemm = gemm_gflops(1024, tch::Kind::BFloat16, device);
     Ok(BenchReport {
         updates_per_sec: 1.0 / median,
         median_ms: median * 1e3,
@@ -166,5 +301,53 @@ pub fn bench_learner(
         guidance_precision: precision,
         guidance_agreement: (precision == Precision::Bf16)
             .then(|| guidance_agreement(&mut agent, &replay, 4)),
+        gflop_per_update: gflop,
+        gflop_by_phase: flops.scaled(1e-9),
+        achieved_gflops: gflop / median,
+        fp32_gemm_gflops: fp32_gemm,
+        bf16_gemm_gflops: bf16_gemm,
+        fraction_of_fp32_gemm: gflop / median / fp32_gemm,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn update_flops_by_hand_on_a_tiny_shape() {
+        // obs 3, action 1, one hidden layer of 2 in both nets, K = 2, B = 4, n = 1, M = 2.
+        let f = UpdateFlops::count(3, 1, &[2], &[2], 2, 4, 1, 2, true);
+        // Actor Σ in·out = 3·2 + 2·2 = 10; critic state part 3·2 = 6, rest 1·2 + 2·1 = 4.
+        let actor_fwd = |rows: f64| 2.0 * rows * 10.0;
+        let critic_fwd = |states: f64, rows: f64| 2.0 * 2.0 * (states * 6.0 + rows * 4.0);
+        assert_eq!(f.td_target, actor_fwd(8.0) + critic_fwd(8.0, 8.0));
+        assert_eq!(f.critics, 3.0 * critic_fwd(4.0, 4.0));
+        assert_eq!(f.actor, 3.0 * actor_fwd(4.0) + 2.0 * critic_fwd(4.0, 4.0));
+        // (n + 1)·M = 4 actions at each of the 4 states.
+        assert_eq!(f.guidance, critic_fwd(4.0, 16.0));
+        assert_eq!(f.total(), f.td_target + f.critics + f.actor + f.guidance);
+        let sac = UpdateFlops::count(3, 1, &[2], &[2], 2, 4, 0, 2, true);
+        assert_eq!(sac.guidance, 0.0);
+        assert_eq!(
+            UpdateFlops::count(3, 1, &[2], &[2], 2, 4, 1, 2, false).guidance,
+            0.0
+        );
+    }
+
+    #[test]
+    fn the_paper_size_update_is_about_a_hundred_gflop() {
+        // Table 1: batch 1280, 3×400, K = 4, n = 3 sources, M = 5 (the issue's ≈105 GFLOP).
+        let f = UpdateFlops::count(39, 4, &[400; 3], &[400; 3], 4, 1280, 3, 5, true);
+        let gflop = f.total() / 1e9;
+        assert!((80.0..130.0).contains(&gflop), "{gflop} GFLOP, {f:?}");
+        // Eq. 6 scores 20 actions per state with 4 critics: the largest phase.
+        assert!(f.guidance > f.td_target && f.guidance > f.critics, "{f:?}");
+    }
+
+    #[test]
+    fn gemm_rates_are_positive_and_finite() {
+        let r = gemm_gflops(64, tch::Kind::Float, Device::Cpu);
+        assert!(r.is_finite() && r > 0.0, "{r}");
+    }
 }
