@@ -8,14 +8,8 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-fn text(o: &Output) -> String {
-    format!(
-        "exit {:?}\nstdout: {}\nstderr: {}",
-        o.status.code(),
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
-}
+mod common;
+use common::output_text as text;
 
 /// Runs `script` with `sh` in a new mount namespace where `hidden` is an empty tmpfs;
 /// `args` are the script's `$1`, `$2`, ...

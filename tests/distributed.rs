@@ -10,7 +10,10 @@ use std::time::{Duration, Instant};
 use serde_json::Value;
 
 mod common;
-use common::{BATCH, Guard, config, iob, spawn, spawn_learner, wait_for_file};
+use common::{
+    BATCH, Guard, assert_resumed_and_finished, config, iob, read_json, spawn, spawn_learner,
+    wait_for_file,
+};
 
 /// These tests start several processes each and assert on timing-dependent progress; on a
 /// 2-core machine side-by-side runs starve each other, so they run one at a time.
@@ -92,13 +95,6 @@ fn json_output(cmd: &mut Command) -> Value {
         String::from_utf8_lossy(&out.stderr)
     );
     serde_json::from_slice(&out.stdout).unwrap()
-}
-
-fn read_json(path: &Path) -> Value {
-    serde_json::from_slice(
-        &std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display())),
-    )
-    .unwrap()
 }
 
 fn setup(
@@ -360,9 +356,7 @@ fn resume_with(transport: &str) {
         std::fs::read_to_string(dir.path().join("actor.log")).unwrap()
     );
     let summary = read_json(&run.join("summary.json"));
-    assert_eq!(summary["resumed_from_step"].as_u64(), Some(saved_steps));
-    assert!(summary["env_steps"].as_u64().unwrap() >= total);
-    assert_eq!(summary["interrupted"], false);
+    assert_resumed_and_finished(&summary, saved_steps, total);
     // One TensorBoard event file per learner process, and the CSVs in env_step order.
     let event_files = std::fs::read_dir(run.join("tensorboard")).unwrap().count();
     assert_eq!(event_files, 2, "event files of the two learner processes");
@@ -442,13 +436,7 @@ fn a_killed_learner_is_restarted_by_launch_from_its_checkpoint() {
     assert_eq!(report["actor_restarts"], 0, "{report}");
     let summary = read_json(&run.join("summary.json"));
     assert_eq!(summary["learner_restarts"], 1, "{summary}");
-    assert_eq!(
-        summary["resumed_from_step"].as_u64(),
-        Some(saved),
-        "{summary}"
-    );
-    assert!(summary["env_steps"].as_u64().unwrap() >= total, "{summary}");
-    assert_eq!(summary["interrupted"], false);
+    assert_resumed_and_finished(&summary, saved, total);
     assert!(
         summary["rejected_batches"].as_object().unwrap().is_empty(),
         "{summary}"
@@ -604,13 +592,9 @@ impl Drop for NetnsPair {
 #[test]
 fn learner_and_actor_in_two_network_namespaces_over_grpc() {
     let _serial = serial();
-    let pair = match NetnsPair::create() {
-        Ok(p) => p,
-        Err(why) => {
-            println!("skipped: cannot create network namespaces here ({why})");
-            return;
-        }
-    };
+    let pair = NetnsPair::create().unwrap_or_else(|why| {
+        panic!("cannot create network namespaces here ({why}); run as root with iproute2")
+    });
     let (dir, cfg, run) = setup("netns", "grpc", 800, "");
     let mut learner = spawn(
         pair.exec(&pair.learner_ns)
@@ -745,4 +729,123 @@ fn the_learner_and_the_actor_ignore_sigpipe() {
             "the {role} does not ignore SIGPIPE (SigIgn {ignored:#x})"
         );
     }
+}
+
+/// A self-signed certificate for `ip` (SAN), as PEM files in `dir`: (cert, key).
+fn self_signed(dir: &Path, name: &str, ip: &str) -> (PathBuf, PathBuf) {
+    let mut params = rcgen::CertificateParams::new(Vec::<String>::new()).unwrap();
+    params
+        .subject_alt_names
+        .push(rcgen::SanType::IpAddress(ip.parse().unwrap()));
+    let key = rcgen::KeyPair::generate().unwrap();
+    let cert = params.self_signed(&key).unwrap();
+    let (cert_path, key_path) = (
+        dir.join(format!("{name}.crt")),
+        dir.join(format!("{name}.key")),
+    );
+    std::fs::write(&cert_path, cert.pem()).unwrap();
+    std::fs::write(&key_path, key.serialize_pem()).unwrap();
+    (cert_path, key_path)
+}
+
+#[test]
+fn across_namespaces_with_tls_a_wrong_token_and_a_client_without_the_ca_are_refused() {
+    let _serial = serial();
+    let pair = NetnsPair::create().unwrap_or_else(|why| {
+        panic!("cannot create network namespaces here ({why}); run as root with iproute2")
+    });
+    let dir = tempfile::tempdir().unwrap();
+    let (cert, key) = self_signed(dir.path(), "learner", &pair.learner_ip);
+    let (other_ca, _) = self_signed(dir.path(), "other", &pair.learner_ip);
+    let total = 800;
+    let base = |extra: &str| config("netns-tls", "grpc", total, extra);
+    let learner_cfg = dir.path().join("learner.toml");
+    std::fs::write(
+        &learner_cfg,
+        base(&format!(
+            "token = \"right\"\ntls_cert = \"{}\"\ntls_key = \"{}\"",
+            cert.display(),
+            key.display()
+        )),
+    )
+    .unwrap();
+    let actor_cfg = |name: &str, extra: &str| {
+        let path = dir.path().join(format!("{name}.toml"));
+        std::fs::write(&path, base(extra)).unwrap();
+        path
+    };
+    let with_ca = actor_cfg("with-ca", &format!("tls_ca = \"{}\"", cert.display()));
+    let run = dir.path().join("run");
+    let mut learner = spawn(
+        pair.exec(&pair.learner_ns)
+            .args([
+                "learner",
+                "--listen",
+                &format!("{}:0", pair.learner_ip),
+                "--config",
+            ])
+            .arg(&learner_cfg)
+            .arg("--out")
+            .arg(&run),
+        &dir.path().join("learner.log"),
+    );
+    let addr = wait_for_file(&run.join("learner.addr"), Duration::from_secs(60));
+
+    // Each refused client, from the other namespace: (what, config, token).
+    let refused = [
+        ("the right CA, a wrong token", with_ca.clone(), "wrong"),
+        (
+            "another CA",
+            actor_cfg("other-ca", &format!("tls_ca = \"{}\"", other_ca.display())),
+            "right",
+        ),
+        ("no TLS at all", actor_cfg("plain", ""), "right"),
+    ];
+    for (what, cfg, token) in &refused {
+        let out = pair
+            .exec(&pair.actor_ns)
+            .env("IOB_TOKEN", token)
+            .args([
+                "actor",
+                "--give-up-after",
+                "8",
+                "--learner",
+                &addr,
+                "--config",
+            ])
+            .arg(cfg)
+            .output()
+            .unwrap();
+        assert!(
+            !out.status.success(),
+            "{what}: the actor must be refused: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+
+    // The right CA and token: the run goes to its end, and nothing else was registered.
+    let mut actor = spawn(
+        pair.exec(&pair.actor_ns)
+            .env("IOB_TOKEN", "right")
+            .args([
+                "actor",
+                "--give-up-after",
+                "60",
+                "--learner",
+                &addr,
+                "--config",
+            ])
+            .arg(&with_ca),
+        &dir.path().join("actor.log"),
+    );
+    let log = dir.path().join("learner.log");
+    assert!(
+        learner.wait(Duration::from_secs(150)).success(),
+        "{}",
+        std::fs::read_to_string(&log).unwrap()
+    );
+    assert!(actor.wait(Duration::from_secs(30)).success());
+    let summary = read_json(&run.join("summary.json"));
+    assert!(summary["env_steps"].as_u64().unwrap() >= total, "{summary}");
+    assert_eq!(summary["actors_registered"], 1, "{summary}");
 }

@@ -9,7 +9,7 @@ use std::process::{Command, Output};
 use std::time::Duration;
 
 mod common;
-use common::{config, spawn_learner};
+use common::{config, output_text as text, spawn_learner};
 
 const PROBE: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/grpc_probe.py");
 const MODULES: &str =
@@ -46,15 +46,6 @@ fn probe(python: &str, args: &[&str]) -> Output {
         .args(args)
         .output()
         .expect("python runs tests/grpc_probe.py")
-}
-
-fn text(o: &Output) -> String {
-    format!(
-        "exit {:?}\nstdout: {}\nstderr: {}",
-        o.status.code(),
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
 }
 
 #[test]

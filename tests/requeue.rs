@@ -11,7 +11,7 @@ use std::time::{Duration, Instant};
 use serde_json::Value;
 
 mod common;
-use common::{Guard, config, iob, spawn, wait_for_file};
+use common::{Guard, assert_resumed_and_finished, config, iob, read_json, spawn, wait_for_file};
 
 const TOKEN: &str = "s3cret-from-the-environment";
 
@@ -54,10 +54,6 @@ fn wait_for_steps(addr: &str, at_least: u64, not_session: Option<&str>) -> Value
         );
         std::thread::sleep(Duration::from_millis(200));
     }
-}
-
-fn read_json(path: &Path) -> Value {
-    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
 }
 
 #[test]
@@ -121,14 +117,7 @@ fn the_same_learner_command_resumes_its_run_and_tokens_come_from_the_environment
         std::fs::read_to_string(dir.path().join("l2.log")).unwrap()
     );
     assert!(actor.wait(Duration::from_secs(30)).success());
-    let summary = read_json(&run.join("summary.json"));
-    assert_eq!(
-        summary["resumed_from_step"].as_u64(),
-        Some(saved),
-        "{summary}"
-    );
-    assert!(summary["env_steps"].as_u64().unwrap() >= total, "{summary}");
-    assert_eq!(summary["interrupted"], false);
+    assert_resumed_and_finished(&read_json(&run.join("summary.json")), saved, total);
 
     // The same folder under another config is refused, naming both and the way out.
     let other = dir.path().join("other.toml");

@@ -13,7 +13,7 @@ use std::time::{Duration, Instant};
 use serde_json::Value;
 
 mod common;
-use common::config;
+use common::{assert_resumed_and_finished, config, output_text as text, read_json};
 
 const CLUSTER: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/slurm/cluster.sh");
 const SBATCH: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/deploy/slurm/iob.sbatch");
@@ -83,15 +83,6 @@ impl Drop for Cluster {
             .arg(&self.dir)
             .output();
     }
-}
-
-fn text(o: &Output) -> String {
-    format!(
-        "exit {:?}\nstdout: {}\nstderr: {}",
-        o.status.code(),
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
 }
 
 fn wait_until(
@@ -187,7 +178,7 @@ fn the_sbatch_job_runs_is_requeued_resumes_and_finishes() {
         },
         || format!("{}\n{}", read_log(), cluster.logs()),
     );
-    let saved: Value = serde_json::from_str(&std::fs::read_to_string(&counters).unwrap()).unwrap();
+    let saved = read_json(&counters);
     let saved_steps = saved["env_steps"].as_u64().unwrap();
     assert!(saved_steps < total, "{saved}");
     cluster.run(
@@ -246,15 +237,8 @@ fn the_sbatch_job_runs_is_requeued_resumes_and_finishes() {
             .ends_with("iob: learner exited with status 0"),
         "{log_text}"
     );
-    let summary: Value =
-        serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).unwrap()).unwrap();
-    assert_eq!(
-        summary["resumed_from_step"].as_u64(),
-        Some(saved_steps),
-        "{summary}"
-    );
-    assert!(summary["env_steps"].as_u64().unwrap() >= total, "{summary}");
-    assert_eq!(summary["interrupted"], false, "{summary}");
+    let summary = read_json(&run.join("summary.json"));
+    assert_resumed_and_finished(&summary, saved_steps, total);
     assert_eq!(summary["transport"], "grpc", "{summary}");
     assert!(status["actors_connected"].as_u64().is_some(), "{status}");
 }

@@ -5,7 +5,7 @@
 #![allow(dead_code)]
 
 use std::path::Path;
-use std::process::{Child, Command, Stdio};
+use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
 pub const BATCH: u64 = 50;
@@ -137,4 +137,32 @@ pub fn wait_for_file(path: &Path, limit: Duration) -> String {
         );
         std::thread::sleep(Duration::from_millis(50));
     }
+}
+
+/// A finished process's exit code and both streams, for assertion messages.
+pub fn output_text(o: &Output) -> String {
+    format!(
+        "exit {:?}\nstdout: {}\nstderr: {}",
+        o.status.code(),
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
+}
+
+pub fn read_json(path: &Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(path)
+        .unwrap_or_else(|e| panic!("cannot read {}: {e}", path.display()));
+    serde_json::from_str(&text).unwrap_or_else(|e| panic!("{} is not JSON: {e}", path.display()))
+}
+
+/// The `summary.json` of a run that was stopped at `saved` env steps, resumed from that
+/// checkpoint, and then trained to its `total`.
+pub fn assert_resumed_and_finished(summary: &serde_json::Value, saved: u64, total: u64) {
+    assert_eq!(
+        summary["resumed_from_step"].as_u64(),
+        Some(saved),
+        "{summary}"
+    );
+    assert!(summary["env_steps"].as_u64().unwrap() >= total, "{summary}");
+    assert_eq!(summary["interrupted"], false, "{summary}");
 }
