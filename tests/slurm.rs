@@ -7,7 +7,7 @@
 //! Slurm comes from Debian's packages (`make setup`); the test fails where it is missing.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Command;
 use std::time::{Duration, Instant};
 
 use serde_json::Value;
