@@ -574,6 +574,23 @@ impl NetnsPair {
         Ok(pair)
     }
 
+    /// `iob learner` in the learner's namespace on its address (any free port), and the
+    /// address it serves on.
+    fn spawn_learner(&self, cfg: &Path, run: &Path, log: &Path) -> (Guard, String) {
+        let listen = format!("{}:0", self.learner_ip);
+        let learner = spawn(
+            self.exec(&self.learner_ns)
+                .args(["learner", "--listen", &listen, "--config"])
+                .arg(cfg)
+                .arg("--out")
+                .arg(run),
+            log,
+        );
+        let addr = wait_for_file(&run.join("learner.addr"), Duration::from_secs(60));
+        assert!(addr.starts_with(&self.learner_ip), "{addr}");
+        (learner, addr)
+    }
+
     fn exec(&self, ns: &str) -> Command {
         let mut c = Command::new("ip");
         c.args(["netns", "exec", ns, env!("CARGO_BIN_EXE_iob")]);
@@ -596,21 +613,7 @@ fn learner_and_actor_in_two_network_namespaces_over_grpc() {
         panic!("cannot create network namespaces here ({why}); run as root with iproute2")
     });
     let (dir, cfg, run) = setup("netns", "grpc", 800, "");
-    let mut learner = spawn(
-        pair.exec(&pair.learner_ns)
-            .args([
-                "learner",
-                "--listen",
-                &format!("{}:0", pair.learner_ip),
-                "--config",
-            ])
-            .arg(&cfg)
-            .arg("--out")
-            .arg(&run),
-        &dir.path().join("learner.log"),
-    );
-    let addr = wait_for_file(&run.join("learner.addr"), Duration::from_secs(60));
-    assert!(addr.starts_with(&pair.learner_ip), "{addr}");
+    let (mut learner, addr) = pair.spawn_learner(&cfg, &run, &dir.path().join("learner.log"));
     let mut actor = spawn(
         pair.exec(&pair.actor_ns)
             .args([
@@ -776,20 +779,8 @@ fn across_namespaces_with_tls_a_wrong_token_and_a_client_without_the_ca_are_refu
     };
     let with_ca = actor_cfg("with-ca", &format!("tls_ca = \"{}\"", cert.display()));
     let run = dir.path().join("run");
-    let mut learner = spawn(
-        pair.exec(&pair.learner_ns)
-            .args([
-                "learner",
-                "--listen",
-                &format!("{}:0", pair.learner_ip),
-                "--config",
-            ])
-            .arg(&learner_cfg)
-            .arg("--out")
-            .arg(&run),
-        &dir.path().join("learner.log"),
-    );
-    let addr = wait_for_file(&run.join("learner.addr"), Duration::from_secs(60));
+    let (mut learner, addr) =
+        pair.spawn_learner(&learner_cfg, &run, &dir.path().join("learner.log"));
 
     // Each refused client, from the other namespace: (what, config, token).
     let refused = [
