@@ -50,17 +50,15 @@ fn has_checkpoint(run_dir: &Path) -> bool {
 
 /// A requeued job must continue the run it started, not a different one under its name.
 fn same_config(config: &RunConfig, path: &Path, run_dir: &Path) -> Result<()> {
-    let stored_path = run_dir.join("config.toml");
-    let stored = RunConfig::load(&stored_path)?;
-    anyhow::ensure!(
-        stored.to_toml() == config.to_toml(),
-        "--or-resume: {} holds a run of another configuration than {} ({} differs); \
-         give --out a new folder, or resume it with --resume {}",
-        run_dir.display(),
-        path.display(),
-        stored_path.display(),
-        run_dir.display()
-    );
+    if let Some(difference) = iob_runtime::experiment::config_difference(run_dir, config)? {
+        anyhow::bail!(
+            "--or-resume: {} holds a run of another configuration than {} ({difference}); \
+             give --out a new folder, or resume it with --resume {}",
+            run_dir.display(),
+            path.display(),
+            run_dir.display()
+        );
+    }
     Ok(())
 }
 

@@ -10,7 +10,7 @@ mod runner;
 mod status;
 mod suite;
 
-pub use plan::{GridFilter, PlannedRun, RunState, run_state};
+pub use plan::{GridFilter, PlannedRun, RunState, config_difference, run_state};
 pub use record::{EXPERIMENT_FILE, ExperimentRecord, rfc3339_utc};
 pub use runner::{ExperimentOptions, ExperimentReport, run_experiment};
 pub use status::status_table;

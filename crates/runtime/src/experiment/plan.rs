@@ -255,13 +255,20 @@ pub(super) fn decide(suite: &Suite, run: &PlannedRun) -> Result<(RunState, Actio
 /// How the config stored in a run folder differs from the suite's resolution of that run
 /// (the first differing key), or `None` when they are the same.
 pub(super) fn stored_config_difference(run: &PlannedRun) -> Result<Option<String>> {
-    let stored = RunConfig::load(run.dir.join("config.toml"))?;
-    if stored == run.config {
+    config_difference(&run.dir, &run.config)
+}
+
+/// How the config stored in the run folder `run_dir` differs from `config` (the first
+/// differing key), or `None` when they are the same: what a grid checks before it resumes
+/// a run, and `iob learner --or-resume` before it continues one.
+pub fn config_difference(run_dir: &Path, config: &RunConfig) -> Result<Option<String>> {
+    let stored = RunConfig::load(run_dir.join("config.toml"))?;
+    if &stored == config {
         return Ok(None);
     }
     let parse = |c: &RunConfig| toml::from_str::<toml::Table>(&c.to_toml()).unwrap_or_default();
     Ok(Some(
-        first_difference(&parse(&stored), &parse(&run.config), "")
+        first_difference(&parse(&stored), &parse(config), "")
             .map_or("their values differ".into(), |(key, there, now)| {
                 format!("first difference: `{key}` is {there} there, {now} now")
             }),
