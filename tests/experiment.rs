@@ -174,7 +174,8 @@ fn a_grid_runs_every_cell_then_skips_them_all() {
         .unwrap();
     assert!(again.status.success(), "{}", show(&again));
     assert!(
-        text(&again.stdout).contains("4 of 4 runs already done, skipped"),
+        text(&again.stdout)
+            .contains("4 of 4 runs skipped: 4 already done, 0 being trained by another grid"),
         "{}",
         show(&again)
     );

@@ -29,41 +29,11 @@ pub struct RunArgs {
     pub seeds: Vec<u64>,
 }
 
-/// Keeps the chains `args` names; an unknown method or seed is an error naming the suite's.
-fn filter(suite: &mut ContinualSuite, args: &RunArgs) -> Result<()> {
-    let names: Vec<&str> = suite.methods.iter().map(|m| m.name()).collect();
-    for m in &args.methods {
-        anyhow::ensure!(
-            names.contains(&m.as_str()),
-            "method `{m}` is not in suite {} (it has: {})",
-            suite.path.display(),
-            names.join(", ")
-        );
-    }
-    for s in &args.seeds {
-        anyhow::ensure!(
-            suite.seeds.contains(s),
-            "seed {s} is not in suite {} (it has: {:?})",
-            suite.path.display(),
-            suite.seeds
-        );
-    }
-    if !args.methods.is_empty() {
-        suite
-            .methods
-            .retain(|m| args.methods.iter().any(|a| a == m.name()));
-    }
-    if !args.seeds.is_empty() {
-        suite.seeds.retain(|s| args.seeds.contains(s));
-    }
-    Ok(())
-}
-
 pub fn run(command: ContinualCommand) -> Result<()> {
     match command {
         ContinualCommand::Run(args) => {
             let mut suite = ContinualSuite::load(&args.suite)?;
-            filter(&mut suite, &args)?;
+            suite.retain(&args.methods, &args.seeds)?;
             let options = ContinualOptions {
                 // The `iob` launcher execs `iob-core`, so this is the program itself.
                 exe: std::env::current_exe().context("cannot locate the running program")?,

@@ -627,20 +627,9 @@ impl Agent {
             total.add(&laps.seconds);
         }
 
-        let qd = q.detach();
         Ok(UpdateMetrics {
-            update: self.updates,
-            critic_loss: per_member.mean(Kind::Float).double_value(&[]),
-            actor_loss: actor_loss.double_value(&[]),
             sac_actor_loss: sac_loss.double_value(&[]),
             kl: kl_value,
-            alpha: self.alpha(),
-            alpha_loss: alpha_loss.double_value(&[]),
-            entropy: -log_prob.mean(Kind::Float).double_value(&[]),
-            q_mean: qd.mean(Kind::Float).double_value(&[]),
-            q_min: qd.min().double_value(&[]),
-            q_max: qd.max().double_value(&[]),
-            target_mean: target.mean(Kind::Float).double_value(&[]),
             guidance_fractions: fractions,
             value_loss,
             f_max_mean: f_max
@@ -649,7 +638,52 @@ impl Agent {
             beta_weight,
             beta_active_share,
             score_margin: margin,
+            ..self.sac_step_metrics(
+                &per_member,
+                &actor_loss,
+                &alpha_loss,
+                &log_prob,
+                &q,
+                &target,
+            )
         })
+    }
+
+    /// What every SAC-style step reports, from its tensors: the members' TD errors, the
+    /// actor and α losses, the policy's log-probabilities, Q on the critics' minibatch and
+    /// the TD targets. The SAC loss is the actor loss; guidance and MAMBA fields are empty,
+    /// for the caller to fill.
+    fn sac_step_metrics(
+        &self,
+        per_member: &Tensor,
+        actor_loss: &Tensor,
+        alpha_loss: &Tensor,
+        log_prob: &Tensor,
+        q: &Tensor,
+        target: &Tensor,
+    ) -> UpdateMetrics {
+        let q = q.detach();
+        let actor_loss = actor_loss.double_value(&[]);
+        UpdateMetrics {
+            update: self.updates,
+            critic_loss: per_member.mean(Kind::Float).double_value(&[]),
+            actor_loss,
+            sac_actor_loss: actor_loss,
+            kl: None,
+            alpha: self.alpha(),
+            alpha_loss: alpha_loss.double_value(&[]),
+            entropy: -log_prob.mean(Kind::Float).double_value(&[]),
+            q_mean: q.mean(Kind::Float).double_value(&[]),
+            q_min: q.min().double_value(&[]),
+            q_max: q.max().double_value(&[]),
+            target_mean: target.mean(Kind::Float).double_value(&[]),
+            guidance_fractions: Vec::new(),
+            value_loss: None,
+            f_max_mean: None,
+            beta_weight: None,
+            beta_active_share: None,
+            score_margin: None,
+        }
     }
 
     /// HAAR's update: one discrete-SAC step of the high level ([`crate::haar`]) on a
@@ -796,27 +830,14 @@ impl Agent {
         let alpha_grad = Tensor::run_backward(&[&alpha_loss], &[&self.log_alpha], false, false);
         self.alpha_opt.step(&mut [&mut self.log_alpha], &alpha_grad);
         self.updates += 1;
-        let qd = q.detach();
-        Ok(UpdateMetrics {
-            update: self.updates,
-            critic_loss: per_member.mean(Kind::Float).double_value(&[]),
-            actor_loss: actor_loss.double_value(&[]),
-            sac_actor_loss: actor_loss.double_value(&[]),
-            kl: None,
-            alpha: self.alpha(),
-            alpha_loss: alpha_loss.double_value(&[]),
-            entropy: -log_prob.mean(Kind::Float).double_value(&[]),
-            q_mean: qd.mean(Kind::Float).double_value(&[]),
-            q_min: qd.min().double_value(&[]),
-            q_max: qd.max().double_value(&[]),
-            target_mean: target.mean(Kind::Float).double_value(&[]),
-            guidance_fractions: Vec::new(),
-            value_loss: None,
-            f_max_mean: None,
-            beta_weight: None,
-            beta_active_share: None,
-            score_margin: None,
-        })
+        Ok(self.sac_step_metrics(
+            &per_member,
+            &actor_loss,
+            &alpha_loss,
+            &log_prob,
+            &q,
+            &target,
+        ))
     }
 
     /// The weights actor processes need: actor, α, for ε > 0 the critics (Algorithm 1

@@ -162,16 +162,28 @@ impl ActorSource {
     /// Loads an exported actor; refuses it unless its observation and action sizes match.
     pub fn load(path: &Path, obs_dim: usize, act_dim: usize, device: Device) -> Result<Self> {
         let actor = checkpoint::load_actor(path, obs_dim, act_dim, device)?;
-        let name = path
-            .file_stem()
-            .map(|s| s.to_string_lossy().into_owned())
-            .unwrap_or_else(|| "actor".into());
+        let name = source_name(path);
         Ok(Self {
             name,
             obs_dim,
             actor,
             device,
         })
+    }
+}
+
+/// A checkpoint source's name: its file's stem, or, for the `actor.safetensors` that every
+/// run folder exports, the run folder's name (`00-reach-v3/actor.safetensors` → `00-reach-v3`).
+fn source_name(path: &Path) -> String {
+    let stem = path.file_stem().map(|s| s.to_string_lossy().into_owned());
+    let folder = path
+        .parent()
+        .and_then(Path::file_name)
+        .map(|s| s.to_string_lossy().into_owned());
+    match (stem, folder) {
+        (Some(stem), Some(folder)) if stem == "actor" => folder,
+        (Some(stem), _) => stem,
+        (None, _) => "actor".into(),
     }
 }
 
@@ -343,6 +355,17 @@ pub(crate) fn check_source_shapes(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn checkpoint_sources_are_named_by_file_or_by_run_folder() {
+        let name = |p: &str| source_name(Path::new(p));
+        assert_eq!(name("sources/push-v3.safetensors"), "push-v3");
+        assert_eq!(
+            name("results/c/seed-1/00-reach-v3/actor.safetensors"),
+            "00-reach-v3"
+        );
+        assert_eq!(name("actor.safetensors"), "actor");
+    }
 
     #[test]
     fn scripted_actions_are_the_tanh_of_the_mean() {

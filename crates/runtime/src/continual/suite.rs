@@ -192,6 +192,37 @@ impl ContinualSuite {
         })
     }
 
+    /// Keeps only the chains of these methods (by name, e.g. `packnet-iob`) and seeds; an
+    /// empty list keeps all. A name or seed the suite does not have is an error that lists
+    /// the suite's.
+    pub fn retain(&mut self, methods: &[String], seeds: &[u64]) -> Result<()> {
+        let names: Vec<&str> = self.methods.iter().map(|m| m.name()).collect();
+        for m in methods {
+            ensure!(
+                names.contains(&m.as_str()),
+                "method `{m}` is not in continual suite {} (it has: {})",
+                self.path.display(),
+                names.join(", ")
+            );
+        }
+        for s in seeds {
+            ensure!(
+                self.seeds.contains(s),
+                "seed {s} is not in continual suite {} (it has: {:?})",
+                self.path.display(),
+                self.seeds
+            );
+        }
+        if !methods.is_empty() {
+            self.methods
+                .retain(|m| methods.iter().any(|a| a == m.name()));
+        }
+        if !seeds.is_empty() {
+            self.seeds.retain(|s| seeds.contains(s));
+        }
+        Ok(())
+    }
+
     /// The folder of one (method, seed) chain.
     pub fn chain_dir(&self, method: ContinualMethod, seed: u64) -> PathBuf {
         self.out_dir

@@ -10,7 +10,9 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use anyhow::{Context, Result, ensure};
 
-use super::plan::{Action, GridFilter, PlannedRun, RUNNING_FILE, decide, missing_sources, plan};
+use super::plan::{
+    Action, GridFilter, PlannedRun, RUNNING_FILE, RunState, decide, missing_sources, plan,
+};
 use super::record::{EXPERIMENT_FILE, ExperimentRecord, git_provenance, new_record, rfc3339_utc};
 use super::status::{count_states, plan_table};
 use super::suite::Suite;
@@ -84,15 +86,22 @@ pub fn run_experiment(suite: &Suite, options: &ExperimentOptions) -> Result<Expe
         });
     }
     let (commit, dirty) = git_provenance();
+    let plans_held_elsewhere = plans
+        .iter()
+        .filter(|(_, state, _)| matches!(state, RunState::Running { .. }))
+        .count();
     let mut queue: VecDeque<(PlannedRun, Action)> = plans
         .into_iter()
         .filter(|(_, _, a)| *a != Action::Skip)
         .map(|(run, _, action)| (run, action))
         .collect();
     if report.skipped > 0 {
+        let held = plans_held_elsewhere;
         println!(
-            "{} of {} runs already done, skipped",
-            report.skipped, report.planned
+            "{} of {} runs skipped: {} already done, {held} being trained by another grid",
+            report.skipped,
+            report.planned,
+            report.skipped - held
         );
     }
     // Each running child with the lock that claims its run folder (released when dropped).
