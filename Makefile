@@ -6,7 +6,7 @@ SHELL := /bin/bash
 CARGO ?= cargo
 IOB := target/release/iob
 
-.PHONY: setup build run test test-fast lint parity parity-reference bench bench-env curve sources dist image clean-cache help
+.PHONY: setup build run test test-fast lint parity parity-reference bench bench-env bench-e2e curve sources dist image clean-cache help
 
 help:
 	@echo "make run     train IOB with a learner and 2 actors (configs/quickstart.toml)"
@@ -17,6 +17,7 @@ help:
 	@echo "make parity-reference  success rates vs Python Meta-World on its pinned MuJoCo 3.3.0"
 	@echo "make bench   the benchmarks (env, learner, transport); they print figures"
 	@echo "make bench-env  env speed table: Rust vs Python Meta-World vs bare physics, all tasks"
+	@echo "make bench-e2e  iob train vs a plain PyTorch trainer on Python Meta-World, same IOB maths (configs/bench-e2e-hammer.toml)"
 	@echo "make curve   SAC vs IOB learning curve on push-back-v3 (2 seeds, about an hour on 2 cores)"
 	@echo "make sources regenerate the distilled source zoo in sources/ (sources/README.md)"
 	@echo "make image   the CPU container image of make dist, built by debootstrap + buildah (no daemon, no pull)"
@@ -70,6 +71,10 @@ bench: build
 
 bench-env: build
 	"$$(bash deploy/setup.sh --print-python)" tests/parity/bench_env.py --iob $(IOB) --rounds 3
+
+bench-e2e: build
+	$(IOB) train --config configs/bench-e2e-hammer.toml --out "$$(mktemp -d)/run" --json
+	"$$(bash deploy/setup.sh --print-python)" crates/agent/bench/iob_train.py --task hammer-v3 --steps 6000 --json
 
 curve: build
 	bash deploy/curve.sh $(SEEDS)

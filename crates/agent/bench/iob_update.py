@@ -56,6 +56,80 @@ def kl(pm, pls, qm, qls):
     return (qls - pls + ((2 * pls).exp() + (pm - qm).pow(2)) / (2 * (2 * qls).exp()) - 0.5).sum(-1)
 
 
+class Learner:
+    """The IOB learner of crates/agent written plainly: `update(batch)` is Algorithm 2 lines
+    13-19, with `batch(n)` drawing n transitions (dict of tensors, sources' Gaussians cached)."""
+
+    def __init__(self, hidden, layers=3, critics=4, samples=5, beta=30.0, lr=3e-4,
+                 init_alpha=1.0, alpha_lr=None):
+        self.K, self.M, self.beta = critics, samples, beta
+        self.gamma, self.tau = 0.99, 0.005
+        self.target_entropy = -float(ACT)
+        self.actor = mlp([OBS] + [hidden] * layers + [2 * ACT])
+        self.critics = [mlp([OBS + ACT] + [hidden] * layers + [1]) for _ in range(critics)]
+        self.targets = [copy.deepcopy(c) for c in self.critics]
+        for t in self.targets:
+            t.requires_grad_(False)
+        self.log_alpha = torch.full((1,), math.log(init_alpha), requires_grad=True)
+        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=lr)
+        self.critic_opts = [torch.optim.Adam(c.parameters(), lr=lr) for c in self.critics]
+        self.alpha_opt = torch.optim.Adam([self.log_alpha], lr=alpha_lr or lr)
+
+    def guidance(self, obs, mean, log_std, src_mean, src_log_std, alpha):
+        """eq. 6: the mean and log-std of the best candidate per state ([B, A] each), from
+        the sources' Gaussians ([B, N, A]) and the target policy's, M samples each."""
+        with torch.no_grad():
+            cm = torch.cat([src_mean.transpose(0, 1), mean.detach().unsqueeze(0)], 0)  # [C, B, A]
+            cls = torch.cat([src_log_std.transpose(0, 1), log_std.detach().unsqueeze(0)], 0)
+            C, B = cm.shape[0], cm.shape[1]
+            noise = torch.randn(C, self.M, B, ACT)
+            ga, glp = sample(cm.unsqueeze(1), cls.unsqueeze(1), noise)  # [C, M, B, A], [C, M, B]
+            obs_rep = obs.expand(C, self.M, B, OBS)
+            score = (q_min(self.critics, obs_rep, ga) - alpha * glp).mean(1)  # [C, B]
+            choice = score.argmax(0)
+            return cm[choice, torch.arange(B)], cls[choice, torch.arange(B)]
+
+    def update(self, batch, B):
+        alpha = self.log_alpha.exp().item()
+        # Line 13: K minibatches, critic k on its own.
+        for k in range(self.K):
+            b = batch(B)
+            with torch.no_grad():
+                m, ls = actor_dist(self.actor, b["next_obs"])
+                a2, lp2 = sample(m, ls, torch.randn_like(m))
+                v = q_min(self.targets, b["next_obs"], a2) - alpha * lp2
+                y = b["rew"] + self.gamma * (1 - b["term"]) * v
+            q = self.critics[k](torch.cat([b["obs"], b["act"]], -1)).squeeze(-1)
+            loss = (q - y).pow(2).mean()
+            self.critic_opts[k].zero_grad()
+            loss.backward()
+            self.critic_opts[k].step()
+        # Line 14.
+        with torch.no_grad():
+            for c, t in zip(self.critics, self.targets):
+                for pc, pt in zip(c.parameters(), t.parameters()):
+                    pt.mul_(1 - self.tau).add_(self.tau * pc)
+        # Lines 15-18.
+        b = batch(B)
+        m, ls = actor_dist(self.actor, b["obs"])
+        act, lp = sample(m, ls, torch.randn_like(m))
+        for c in self.critics:
+            c.requires_grad_(False)
+        sac = (alpha * lp - q_min(self.critics, b["obs"], act)).mean()
+        gm, gls = self.guidance(b["obs"], m, ls, b["src_mean"], b["src_log_std"], alpha)
+        for c in self.critics:
+            c.requires_grad_(True)
+        loss = sac + self.beta * kl(m, ls, gm, gls).mean()
+        self.actor_opt.zero_grad()
+        loss.backward()
+        self.actor_opt.step()
+        # Line 19.
+        alpha_loss = (self.log_alpha.exp() * (-lp.detach() - self.target_entropy)).mean()
+        self.alpha_opt.zero_grad()
+        alpha_loss.backward()
+        self.alpha_opt.step()
+
+
 def main():
     p = argparse.ArgumentParser()
     p.add_argument("--batch", type=int, default=1280)
@@ -71,18 +145,7 @@ def main():
         torch.set_num_threads(a.threads)
     torch.manual_seed(0)
     B, K, N, M, H = a.batch, a.critics, a.sources, a.samples, a.hidden
-    gamma, tau, beta, lr = 0.99, 0.005, 30.0, 3e-4
-    target_entropy = -float(ACT)
-
-    actor = mlp([OBS, H, H, H, 2 * ACT])
-    critics = [mlp([OBS + ACT, H, H, H, 1]) for _ in range(K)]
-    targets = [copy.deepcopy(c) for c in critics]
-    for t in targets:
-        t.requires_grad_(False)
-    log_alpha = torch.zeros(1, requires_grad=True)
-    actor_opt = torch.optim.Adam(actor.parameters(), lr=lr)
-    critic_opts = [torch.optim.Adam(c.parameters(), lr=lr) for c in critics]
-    alpha_opt = torch.optim.Adam([log_alpha], lr=lr)
+    learner = Learner(H, critics=K, samples=M)
 
     size = 4 * B * K
     buf = dict(
@@ -100,53 +163,7 @@ def main():
         return {k: v[idx] for k, v in buf.items()}
 
     def update():
-        alpha = log_alpha.exp().item()
-        # Line 13: K minibatches, critic k on its own.
-        for k in range(K):
-            b = batch(B)
-            with torch.no_grad():
-                m, ls = actor_dist(actor, b["next_obs"])
-                a2, lp2 = sample(m, ls, torch.randn_like(m))
-                y = b["rew"] + gamma * (1 - b["term"]) * (q_min(targets, b["next_obs"], a2) - alpha * lp2)
-            q = critics[k](torch.cat([b["obs"], b["act"]], -1)).squeeze(-1)
-            loss = (q - y).pow(2).mean()
-            critic_opts[k].zero_grad()
-            loss.backward()
-            critic_opts[k].step()
-        # Line 14.
-        with torch.no_grad():
-            for c, t in zip(critics, targets):
-                for pc, pt in zip(c.parameters(), t.parameters()):
-                    pt.mul_(1 - tau).add_(tau * pc)
-        # Lines 15-18.
-        b = batch(B)
-        m, ls = actor_dist(actor, b["obs"])
-        act, lp = sample(m, ls, torch.randn_like(m))
-        for c in critics:
-            c.requires_grad_(False)
-        sac = (alpha * lp - q_min(critics, b["obs"], act)).mean()
-        with torch.no_grad():
-            cm = torch.cat([b["src_mean"].transpose(0, 1), m.detach().unsqueeze(0)], 0)  # [C, B, A]
-            cls = torch.cat([b["src_log_std"].transpose(0, 1), ls.detach().unsqueeze(0)], 0)
-            C = cm.shape[0]
-            noise = torch.randn(C, M, B, ACT)
-            ga, glp = sample(cm.unsqueeze(1), cls.unsqueeze(1), noise)  # [C, M, B, A], [C, M, B]
-            obs_rep = b["obs"].expand(C, M, B, OBS)
-            score = (q_min(critics, obs_rep, ga) - alpha * glp).mean(1)  # [C, B]
-            choice = score.argmax(0)
-            gm = cm[choice, torch.arange(B)]
-            gls = cls[choice, torch.arange(B)]
-        for c in critics:
-            c.requires_grad_(True)
-        loss = sac + beta * kl(m, ls, gm, gls).mean()
-        actor_opt.zero_grad()
-        loss.backward()
-        actor_opt.step()
-        # Line 19.
-        alpha_loss = (log_alpha.exp() * (-lp.detach() - target_entropy)).mean()
-        alpha_opt.zero_grad()
-        alpha_loss.backward()
-        alpha_opt.step()
+        learner.update(batch, B)
 
     for _ in range(2):
         update()
