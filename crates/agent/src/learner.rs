@@ -36,8 +36,23 @@ use crate::weights::{Weights, actor_params_mut};
 
 mod state;
 
+/// The critics' step of one update, kept for its metrics: each member's TD error, Q on the
+/// critics' minibatches (detached) and the TD targets.
+struct CriticStep {
+    per_member: Tensor,
+    q: Tensor,
+    target: Tensor,
+}
+
+/// α's step of one update, kept for its metrics: its loss and the actor minibatch's log π.
+struct EntropyStep {
+    loss: Tensor,
+    log_prob: Tensor,
+}
+
 /// What one `update()` did (logged per update; `guidance_fractions` is Figure 5's data).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+/// The default is an update with no guidance and no MAMBA values, all figures 0.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct UpdateMetrics {
     /// Updates done so far, this one included.
     pub update: u64,
@@ -530,13 +545,7 @@ impl Agent {
         let q = self
             .critics
             .forward_each(&cb.obs.view([k, b, d]), &cb.action.view([k, b, a]));
-        // Member k's loss depends only on θ_k, so the sum trains them independently.
-        let per_member = (&q - &target).square().mean_dim(1, false, Kind::Float);
-        let critic_loss = per_member.sum(Kind::Float);
-        let grads = Tensor::run_backward(&[&critic_loss], &self.critics.params(), false, false);
-        self.critic_opt.step(&mut self.critics.params_mut(), &grads);
-        // Line 14: Polyak averaging of every target critic.
-        self.targets.polyak_from(&self.critics, self.cfg.tau);
+        let critic = self.critic_step(q, target);
         laps.lap(|p| &mut p.critics);
 
         // Line 15: a minibatch for π_tar and α.
@@ -614,12 +623,8 @@ impl Agent {
         if let Some(packnet) = &self.packnet {
             packnet.enforce(&mut actor_params_mut(&mut self.actor))?;
         }
-        // Line 19: L_entropy(α) = E[-α log π(a|s) - α H̄] (eq. 2), α = exp(log α).
-        let log_prob = sample.log_prob.detach();
-        let alpha_loss =
-            (self.log_alpha.exp() * (-&log_prob - self.target_entropy())).mean(Kind::Float);
-        let alpha_grad = Tensor::run_backward(&[&alpha_loss], &[&self.log_alpha], false, false);
-        self.alpha_opt.step(&mut [&mut self.log_alpha], &alpha_grad);
+        // Line 19.
+        let entropy = self.alpha_step(&sample.log_prob);
         // Line 20 is implicit: the target-policy candidate is read from π_tar itself.
         self.updates += 1;
         laps.lap(|p| &mut p.actor);
@@ -638,51 +643,60 @@ impl Agent {
             beta_weight,
             beta_active_share,
             score_margin: margin,
-            ..self.sac_step_metrics(
-                &per_member,
-                &actor_loss,
-                &alpha_loss,
-                &log_prob,
-                &q,
-                &target,
-            )
+            ..self.sac_step_metrics(&critic, &actor_loss, &entropy)
         })
     }
 
-    /// What every SAC-style step reports, from its tensors: the members' TD errors, the
-    /// actor and α losses, the policy's log-probabilities, Q on the critics' minibatch and
-    /// the TD targets. The SAC loss is the actor loss; guidance and MAMBA fields are empty,
-    /// for the caller to fill.
+    /// Lines 13-14 after the TD targets: one Adam step of the K critics on their TD errors
+    /// (member k's loss depends only on θ_k, so the sum trains them independently), then
+    /// Polyak averaging of every target critic.
+    fn critic_step(&mut self, q: Tensor, target: Tensor) -> CriticStep {
+        let per_member = (&q - &target).square().mean_dim(1, false, Kind::Float);
+        let critic_loss = per_member.sum(Kind::Float);
+        let grads = Tensor::run_backward(&[&critic_loss], &self.critics.params(), false, false);
+        self.critic_opt.step(&mut self.critics.params_mut(), &grads);
+        self.targets.polyak_from(&self.critics, self.cfg.tau);
+        CriticStep {
+            per_member,
+            q: q.detach(),
+            target,
+        }
+    }
+
+    /// Line 19: one Adam step on L_entropy(α) = E[-α log π(a|s) - α H̄] (eq. 2), α = exp(log α),
+    /// from the actor minibatch's log-probabilities.
+    fn alpha_step(&mut self, log_prob: &Tensor) -> EntropyStep {
+        let log_prob = log_prob.detach();
+        let loss = (self.log_alpha.exp() * (-&log_prob - self.target_entropy())).mean(Kind::Float);
+        let grad = Tensor::run_backward(&[&loss], &[&self.log_alpha], false, false);
+        self.alpha_opt.step(&mut [&mut self.log_alpha], &grad);
+        EntropyStep { loss, log_prob }
+    }
+
+    /// What every SAC-style step reports: the members' TD errors, Q on the critics'
+    /// minibatch and the TD targets, the actor loss (also as the SAC loss), α's loss and the
+    /// policy's entropy; the guidance and MAMBA fields empty, for the caller to fill.
     fn sac_step_metrics(
         &self,
-        per_member: &Tensor,
+        critic: &CriticStep,
         actor_loss: &Tensor,
-        alpha_loss: &Tensor,
-        log_prob: &Tensor,
-        q: &Tensor,
-        target: &Tensor,
+        entropy: &EntropyStep,
     ) -> UpdateMetrics {
-        let q = q.detach();
         let actor_loss = actor_loss.double_value(&[]);
         UpdateMetrics {
             update: self.updates,
-            critic_loss: per_member.mean(Kind::Float).double_value(&[]),
+            critic_loss: critic.per_member.mean(Kind::Float).double_value(&[]),
             actor_loss,
             sac_actor_loss: actor_loss,
             kl: None,
             alpha: self.alpha(),
-            alpha_loss: alpha_loss.double_value(&[]),
-            entropy: -log_prob.mean(Kind::Float).double_value(&[]),
-            q_mean: q.mean(Kind::Float).double_value(&[]),
-            q_min: q.min().double_value(&[]),
-            q_max: q.max().double_value(&[]),
-            target_mean: target.mean(Kind::Float).double_value(&[]),
-            guidance_fractions: Vec::new(),
-            value_loss: None,
-            f_max_mean: None,
-            beta_weight: None,
-            beta_active_share: None,
-            score_margin: None,
+            alpha_loss: entropy.loss.double_value(&[]),
+            entropy: -entropy.log_prob.mean(Kind::Float).double_value(&[]),
+            q_mean: critic.q.mean(Kind::Float).double_value(&[]),
+            q_min: critic.q.min().double_value(&[]),
+            q_max: critic.q.max().double_value(&[]),
+            target_mean: critic.target.mean(Kind::Float).double_value(&[]),
+            ..UpdateMetrics::default()
         }
     }
 
@@ -720,12 +734,7 @@ impl Agent {
             q_min: m.q.min().double_value(&[]),
             q_max: m.q.max().double_value(&[]),
             target_mean: m.target_mean,
-            guidance_fractions: Vec::new(),
-            value_loss: None,
-            f_max_mean: None,
-            beta_weight: None,
-            beta_active_share: None,
-            score_margin: None,
+            ..UpdateMetrics::default()
         })
     }
 
@@ -792,11 +801,7 @@ impl Agent {
         let q = self
             .critics
             .forward_each(&obs_in.view([k, b, d]), &cb.action.view([k, b, a]));
-        let per_member = (&q - &target).square().mean_dim(1, false, Kind::Float);
-        let critic_loss = per_member.sum(Kind::Float);
-        let grads = Tensor::run_backward(&[&critic_loss], &self.critics.params(), false, false);
-        self.critic_opt.step(&mut self.critics.params_mut(), &grads);
-        self.targets.polyak_from(&self.critics, self.cfg.tau);
+        let critic = self.critic_step(q, target);
 
         let ab = replay.sample(b as usize, &mut self.update_rng, dev);
         let h = self.haar.as_ref().expect("HAAR's high level");
@@ -824,20 +829,9 @@ impl Agent {
         let actor_grads = Tensor::run_backward(&[&actor_loss], &self.actor.params(), false, false);
         self.actor_opt
             .step(&mut actor_params_mut(&mut self.actor), &actor_grads);
-        let log_prob = sample.log_prob.detach();
-        let alpha_loss =
-            (self.log_alpha.exp() * (-&log_prob - self.target_entropy())).mean(Kind::Float);
-        let alpha_grad = Tensor::run_backward(&[&alpha_loss], &[&self.log_alpha], false, false);
-        self.alpha_opt.step(&mut [&mut self.log_alpha], &alpha_grad);
+        let entropy = self.alpha_step(&sample.log_prob);
         self.updates += 1;
-        Ok(self.sac_step_metrics(
-            &per_member,
-            &actor_loss,
-            &alpha_loss,
-            &log_prob,
-            &q,
-            &target,
-        ))
+        Ok(self.sac_step_metrics(&critic, &actor_loss, &entropy))
     }
 
     /// The weights actor processes need: actor, α, for ε > 0 the critics (Algorithm 1

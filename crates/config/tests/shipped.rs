@@ -18,6 +18,9 @@ fn every_shipped_run_config_validates() {
         }
     }
     for name in ["quickstart.toml", "paper.toml", "bench-e2e-hammer.toml"] {
-        assert!(checked.iter().any(|c| c == name), "{name} was not checked: {checked:?}");
+        assert!(
+            checked.iter().any(|c| c == name),
+            "{name} was not checked: {checked:?}"
+        );
     }
 }
