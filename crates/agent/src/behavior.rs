@@ -131,8 +131,10 @@ impl Behavior {
         self.sources.len()
     }
 
+    /// The sources' names, each its own: a name two sources share gets `_1`, `_2`, ... (CSV
+    /// columns and the status reply's map are keyed by them).
     pub fn source_names(&self) -> Vec<String> {
-        self.sources.iter().map(|s| s.name().to_owned()).collect()
+        distinct(self.sources.iter().map(|s| s.name().to_owned()).collect())
     }
 
     /// The act RNG stream (a full checkpoint stores its position).
@@ -429,5 +431,41 @@ impl BehaviorPolicy {
     /// [`Behavior::record`] of this actor's behaviour.
     pub fn record(&mut self, env: usize, t: Transition) -> Result<Vec<Transition>> {
         self.behavior.record(env, t)
+    }
+}
+
+/// The names, with `_1`, `_2`, ... appended to each one that occurs more than once (in
+/// order), so that each source keeps a name of its own.
+fn distinct(names: Vec<String>) -> Vec<String> {
+    let count = |n: &String| names.iter().filter(|m| *m == n).count();
+    let mut seen = std::collections::HashMap::<&str, usize>::new();
+    names
+        .iter()
+        .map(|n| {
+            if count(n) == 1 {
+                return n.clone();
+            }
+            let k = seen.entry(n.as_str()).or_default();
+            *k += 1;
+            format!("{n}_{k}")
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn repeated_source_names_are_told_apart() {
+        let names = |v: &[&str]| v.iter().map(|s| s.to_string()).collect::<Vec<_>>();
+        assert_eq!(
+            distinct(names(&["a", "b", "a", "c", "a"])),
+            names(&["a_1", "b", "a_2", "c", "a_3"])
+        );
+        assert_eq!(
+            distinct(names(&["reach", "push"])),
+            names(&["reach", "push"])
+        );
     }
 }

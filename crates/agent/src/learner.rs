@@ -688,7 +688,6 @@ impl Agent {
             critic_loss: critic.per_member.mean(Kind::Float).double_value(&[]),
             actor_loss,
             sac_actor_loss: actor_loss,
-            kl: None,
             alpha: self.alpha(),
             alpha_loss: entropy.loss.double_value(&[]),
             entropy: -entropy.log_prob.mean(Kind::Float).double_value(&[]),

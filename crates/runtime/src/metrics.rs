@@ -32,30 +32,12 @@ pub fn candidate_columns(behavior: &Behavior, algorithm: Algorithm) -> Vec<Strin
     match behavior.source_names() {
         // MULTIPOLAR has sources but no eq. 6 guidance to report.
         names if names.is_empty() || !algorithm.uses_guidance() => Vec::new(),
-        names => distinct(names)
+        names => names
             .into_iter()
             .chain(["target".to_owned()])
             .map(|n| format!("guidance_{n}"))
             .collect(),
     }
-}
-
-/// The names, with `_1`, `_2`, ... appended to each one that occurs more than once (in
-/// order), so that every candidate gets its own column.
-fn distinct(names: Vec<String>) -> Vec<String> {
-    let count = |n: &String| names.iter().filter(|m| *m == n).count();
-    let mut seen = std::collections::HashMap::<&str, usize>::new();
-    names
-        .iter()
-        .map(|n| {
-            if count(n) == 1 {
-                return n.clone();
-            }
-            let k = seen.entry(n.as_str()).or_default();
-            *k += 1;
-            format!("{n}_{k}")
-        })
-        .collect()
 }
 
 pub fn progress_bar(show: bool, total: u64, at: u64) -> indicatif::ProgressBar {
@@ -253,18 +235,5 @@ mod tests {
         assert_eq!(next_multiple(250, 100), Some(300));
         assert_eq!(next_multiple(300, 100), Some(400));
         assert_eq!(next_multiple(5, 0), None);
-    }
-
-    #[test]
-    fn repeated_candidate_names_get_their_own_columns() {
-        let names = |v: &[&str]| v.iter().map(|s| s.to_string()).collect::<Vec<_>>();
-        assert_eq!(
-            distinct(names(&["a", "b", "a", "c", "a"])),
-            names(&["a_1", "b", "a_2", "c", "a_3"])
-        );
-        assert_eq!(
-            distinct(names(&["reach", "push"])),
-            names(&["reach", "push"])
-        );
     }
 }

@@ -86,7 +86,7 @@ pub fn run_experiment(suite: &Suite, options: &ExperimentOptions) -> Result<Expe
         });
     }
     let (commit, dirty) = git_provenance();
-    let plans_held_elsewhere = plans
+    let held_elsewhere = plans
         .iter()
         .filter(|(_, state, _)| matches!(state, RunState::Running { .. }))
         .count();
@@ -96,12 +96,11 @@ pub fn run_experiment(suite: &Suite, options: &ExperimentOptions) -> Result<Expe
         .map(|(run, _, action)| (run, action))
         .collect();
     if report.skipped > 0 {
-        let held = plans_held_elsewhere;
         println!(
-            "{} of {} runs skipped: {} already done, {held} being trained by another grid",
+            "{} of {} runs skipped: {} already done, {held_elsewhere} being trained by another grid",
             report.skipped,
             report.planned,
-            report.skipped - held
+            report.skipped - held_elsewhere
         );
     }
     // Each running child with the lock that claims its run folder (released when dropped).
