@@ -2,7 +2,9 @@
 //! PackNet+IOB through a two-task sequence (PackNet's first task evaluates the same after
 //! the second, Fine-tuning's does not), a second run skips everything, and a sequence
 //! stopped with SIGTERM mid-task resumes to the same evaluations as one never stopped (and
-//! refuses to, naming the key, when the suite changed meanwhile).
+//! refuses to, naming the key, when the suite changed meanwhile); `iob continual status`
+//! and `run --dry-run` say where each chain stands, and a chain another run holds is left
+//! to it.
 
 use std::fs;
 use std::path::Path;
@@ -213,6 +215,17 @@ fn a_sequence_stopped_mid_task_resumes_to_the_same_evaluations() {
     let summary: serde_json::Value =
         serde_json::from_str(&fs::read_to_string(second.join("summary.json")).unwrap()).unwrap();
     assert_eq!(summary["interrupted"], true, "{}", show(&out));
+    let status = iob(dir.path())
+        .args(["continual", "status", "--suite", "suite.toml"])
+        .output()
+        .unwrap();
+    assert!(status.status.success(), "{}", show(&status));
+    assert!(
+        text(&status.stdout).contains("0 of 1 chains complete")
+            && text(&status.stdout).contains("task 2 of 2 (point-reach): partial (step "),
+        "{}",
+        show(&status)
+    );
 
     // The suite changed under the stopped task: refused, naming the key.
     let base = fs::read_to_string(dir.path().join("base.toml")).unwrap();
@@ -269,6 +282,21 @@ fn method_and_seed_filters_run_only_the_named_chains() {
         assert!(text(&out.stderr).contains(says), "{}", show(&out));
         assert!(!dir.path().join("results").exists(), "nothing may start");
     }
+    let dry = iob(dir.path())
+        .args(["continual", "run", "--suite", "suite.toml", "--dry-run"])
+        .output()
+        .unwrap();
+    assert!(dry.status.success(), "{}", show(&dry));
+    assert!(
+        text(&dry.stdout).contains("every task of 2 chains and 0 references resolves")
+            && text(&dry.stdout).matches("pending").count() == 2,
+        "{}",
+        show(&dry)
+    );
+    assert!(
+        !dir.path().join("results").exists(),
+        "a dry run starts nothing"
+    );
     let out = iob(dir.path())
         .args([
             "continual",
@@ -289,4 +317,51 @@ fn method_and_seed_filters_run_only_the_named_chains() {
             .is_file()
     );
     assert!(!dir.path().join("results/finetune").exists());
+    let status = iob(dir.path())
+        .args(["continual", "status", "--suite", "suite.toml"])
+        .output()
+        .unwrap();
+    assert!(status.status.success(), "{}", show(&status));
+    let table = text(&status.stdout);
+    let row = |method: &str| {
+        table
+            .lines()
+            .find(|l| l.starts_with(method))
+            .unwrap_or_else(|| panic!("no {method} row: {table}"))
+            .to_owned()
+    };
+    assert!(row("packnet").contains("done (2 of 2 tasks)"), "{table}");
+    assert!(row("finetune").contains("pending"), "{table}");
+    assert!(table.contains("1 of 2 chains complete"), "{table}");
+}
+
+/// A chain that another `iob continual run` holds (its lock file, `seed-1.lock` beside
+/// `seed-1/`) is left to that process: nothing of it starts here.
+#[test]
+fn a_chain_held_by_another_run_is_left_alone() {
+    let dir = tempfile::tempdir().unwrap();
+    write_suite(dir.path(), r#""finetune", "packnet""#, false);
+    fs::create_dir_all(dir.path().join("results/packnet")).unwrap();
+    let lock = fs::File::create(dir.path().join("results/packnet/seed-1.lock")).unwrap();
+    lock.try_lock().unwrap();
+    let out = iob(dir.path())
+        .args(["continual", "run", "--suite", "suite.toml"])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", show(&out));
+    let stdout = text(&out.stdout);
+    assert!(
+        stdout
+            .contains("skipped results/packnet/seed-1: another `iob continual run` is training it")
+            && stdout.contains("1 of 2 chains complete")
+            && stdout.contains("1 left to another `iob continual run`"),
+        "{}",
+        show(&out)
+    );
+    assert!(!dir.path().join("results/packnet/seed-1").exists());
+    assert!(
+        dir.path()
+            .join("results/finetune/seed-1/continual_eval.csv")
+            .is_file()
+    );
 }

@@ -4,23 +4,24 @@
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
-use iob_runtime::{ContinualOptions, ContinualSuite, run_continual};
+use iob_runtime::{ContinualOptions, ContinualSuite, run_continual, suite_progress};
 
 #[derive(clap::Subcommand, Debug)]
 pub enum ContinualCommand {
     /// Train every (method, seed) chain of a continual suite, task after task (each task an
     /// `iob train` child), resuming or skipping what its folders hold
     Run(RunArgs),
+    /// Where each chain (its first unfinished task) and each reference stands, read from
+    /// the run folders; starts nothing
+    Status(Selection),
 }
 
+/// A suite and, optionally, some of its chains.
 #[derive(clap::Args, Debug)]
-pub struct RunArgs {
+pub struct Selection {
     /// Continual suite file, e.g. configs/continual/cpu-mini.toml.
     #[arg(long, value_name = "FILE")]
     pub suite: PathBuf,
-    /// Chains (method, seed) at once (each task uses its config's run.threads).
-    #[arg(long, value_name = "N", default_value_t = 1)]
-    pub jobs: usize,
     /// Only this method's chains (repeatable; e.g. packnet-iob).
     #[arg(long = "method", value_name = "M")]
     pub methods: Vec<String>,
@@ -29,11 +30,41 @@ pub struct RunArgs {
     pub seeds: Vec<u64>,
 }
 
+impl Selection {
+    fn load(&self) -> Result<ContinualSuite> {
+        let mut suite = ContinualSuite::load(&self.suite)?;
+        suite.retain(&self.methods, &self.seeds)?;
+        Ok(suite)
+    }
+}
+
+#[derive(clap::Args, Debug)]
+pub struct RunArgs {
+    #[command(flatten)]
+    pub selection: Selection,
+    /// Chains (method, seed) at once (each task uses its config's run.threads).
+    #[arg(long, value_name = "N", default_value_t = 1)]
+    pub jobs: usize,
+    /// Resolve and validate every task's config and print where each chain stands; start
+    /// nothing.
+    #[arg(long)]
+    pub dry_run: bool,
+}
+
 pub fn run(command: ContinualCommand) -> Result<()> {
     match command {
         ContinualCommand::Run(args) => {
-            let mut suite = ContinualSuite::load(&args.suite)?;
-            suite.retain(&args.methods, &args.seeds)?;
+            let suite = args.selection.load()?;
+            if args.dry_run {
+                let progress = suite_progress(&suite)?;
+                print!("{}", progress.render(&suite));
+                println!(
+                    "dry run of continual suite {}: every task of {} chains and {} references \
+                     resolves and validates; nothing started",
+                    suite.name, progress.chains, progress.references
+                );
+                return Ok(());
+            }
             let options = ContinualOptions {
                 // The `iob` launcher execs `iob-core`, so this is the program itself.
                 exe: std::env::current_exe().context("cannot locate the running program")?,
@@ -55,6 +86,11 @@ pub fn run(command: ContinualCommand) -> Result<()> {
                 !report.interrupted,
                 "interrupted; run the same command again to resume"
             );
+            Ok(())
+        }
+        ContinualCommand::Status(selection) => {
+            let suite = selection.load()?;
+            print!("{}", suite_progress(&suite)?.render(&suite));
             Ok(())
         }
     }

@@ -39,7 +39,9 @@ pub mod trainer;
 pub mod wiring;
 
 pub use actor::{ActorOptions, ActorReport, run_actor};
-pub use continual::{ContinualOptions, ContinualReport, ContinualSuite, run_continual};
+pub use continual::{
+    ContinualOptions, ContinualReport, ContinualSuite, SuiteProgress, run_continual, suite_progress,
+};
 pub use envs::{POINT_TASK, make_env, make_run_env, make_sources, scripted_policy};
 pub use experiment::{
     ExperimentOptions, ExperimentReport, GridFilter, Suite, run_experiment, status_table,

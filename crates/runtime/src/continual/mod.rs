@@ -21,6 +21,7 @@
 //! PackNet view, the weights owned by tasks `≤ j`), into `<i>-<task>/sequence_eval.json`,
 //! and the chain's `continual_eval.csv` is rewritten from those.
 
+mod status;
 mod suite;
 
 use std::fs;
@@ -37,11 +38,12 @@ use iob_config::{Algorithm, RunConfig};
 use iob_env::{Environment, WithTaskId};
 use serde::{Deserialize, Serialize};
 
+pub use status::{SuiteProgress, suite_progress};
 pub use suite::ContinualSuite;
 
 use crate::envs::make_env;
 use crate::evaluator::eval_seed;
-use crate::experiment::{RunState, config_difference, run_state};
+use crate::experiment::{RUNNING_FILE, RunState, claim, config_difference, run_state};
 use crate::run_dir::write_atomic;
 use crate::run_end::LATEST;
 
@@ -68,6 +70,8 @@ pub struct ContinualReport {
     pub references: usize,
     /// Task runs trained (started or resumed) by this call.
     pub trained: usize,
+    /// Chains and references left alone because another `iob continual run` holds them.
+    pub held_elsewhere: usize,
     /// Chains that failed, with the reason.
     pub failed: Vec<(PathBuf, String)>,
     pub interrupted: bool,
@@ -148,15 +152,36 @@ pub fn run_continual(
                         break;
                     };
                     let is_reference = matches!(job, Job::Reference(..));
-                    let (dir, result) = match job {
-                        Job::Chain(method, seed) => (
-                            suite.chain_dir(method, seed),
-                            run_chain(suite, method, seed, options, &signals, &report),
-                        ),
-                        Job::Reference(task, seed) => (
-                            suite.reference_dir(&task, seed),
-                            run_reference(suite, &task, seed, options, &signals, &report),
-                        ),
+                    let dir = match &job {
+                        Job::Chain(method, seed) => suite.chain_dir(*method, *seed),
+                        Job::Reference(task, seed) => suite.reference_dir(task, *seed),
+                    };
+                    // Held while the chain (or reference) trains, so that a second
+                    // `iob continual run` of the suite leaves it to this one.
+                    let _claim = match claim(&dir) {
+                        Ok(Some(lock)) => lock,
+                        Ok(None) => {
+                            println!(
+                                "skipped {}: another `iob continual run` is training it",
+                                dir.display()
+                            );
+                            report.lock().expect("report").held_elsewhere += 1;
+                            continue;
+                        }
+                        Err(err) => {
+                            println!("failed  {}: {err:#}", dir.display());
+                            let mut r = report.lock().expect("report");
+                            r.failed.push((dir, format!("{err:#}")));
+                            continue;
+                        }
+                    };
+                    let result = match job {
+                        Job::Chain(method, seed) => {
+                            run_chain(suite, method, seed, options, &signals, &report)
+                        }
+                        Job::Reference(task, seed) => {
+                            run_reference(suite, &task, seed, options, &signals, &report)
+                        }
                     };
                     let mut r = report.lock().expect("report");
                     match result {
@@ -176,13 +201,21 @@ pub fn run_continual(
     report.interrupted |= signals.load(Ordering::SeqCst) > 0;
     println!(
         "continual suite {}: {} of {} chains complete, {} references done, {} task runs \
-         trained, {} failed{}",
+         trained, {} failed{}{}",
         suite.name,
         report.complete,
         suite.methods.len() * suite.seeds.len(),
         report.references,
         report.trained,
         report.failed.len(),
+        if report.held_elsewhere > 0 {
+            format!(
+                ", {} left to another `iob continual run`",
+                report.held_elsewhere
+            )
+        } else {
+            String::new()
+        },
         if report.interrupted {
             "; interrupted (run again to resume)"
         } else {
@@ -361,6 +394,8 @@ fn train_task(
         .stderr(err)
         .spawn()
         .with_context(|| format!("cannot start {}", exe.display()))?;
+    // What `iob continual status` reads to say the task is training now.
+    write_atomic(&dir.join(RUNNING_FILE), child.id().to_string().as_bytes())?;
     println!(
         "{} {} ({}, {} steps)",
         if resume { "resumed" } else { "started" },
@@ -379,6 +414,7 @@ fn train_task(
         }
         std::thread::sleep(Duration::from_millis(100));
     };
+    let _ = fs::remove_file(dir.join(RUNNING_FILE));
     ensure!(
         status.success(),
         "{} failed ({status}); log: {}",

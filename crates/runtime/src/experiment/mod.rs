@@ -10,8 +10,11 @@ mod runner;
 mod status;
 mod suite;
 
+pub(crate) use plan::RUNNING_FILE;
 pub use plan::{GridFilter, PlannedRun, RunState, config_difference, run_state};
 pub use record::{EXPERIMENT_FILE, ExperimentRecord, rfc3339_utc};
+pub(crate) use runner::claim;
 pub use runner::{ExperimentOptions, ExperimentReport, run_experiment};
+pub(crate) use status::aligned_table;
 pub use status::status_table;
 pub use suite::{Method, Suite, deep_merge, read_base_config, run_name};

@@ -114,7 +114,7 @@ impl Suite {
 
 /// Where a grid notes the pid of the `train` child it started in a run folder, so that a
 /// second grid on the same suite leaves that run alone; removed when the child exits.
-pub(super) const RUNNING_FILE: &str = "running.pid";
+pub(crate) const RUNNING_FILE: &str = "running.pid";
 
 /// The pid of a live `train` child working in `dir`. A file left by a grid that died is
 /// ignored: its pid is gone, or now belongs to a process that is not training this run.

@@ -214,9 +214,9 @@ fn begin_run(
 }
 
 /// Takes the lock file beside a run folder (`seed-1.lock` next to `seed-1/`), so that two
-/// grids on one suite never train the same run: `None` if another process holds it. The
-/// kernel releases the lock when its holder exits, however it exits.
-fn claim(run_dir: &Path) -> Result<Option<fs::File>> {
+/// grids (or two continual runs) on one suite never train the same run: `None` if another
+/// process holds it. The kernel releases the lock when its holder exits, however it exits.
+pub(crate) fn claim(run_dir: &Path) -> Result<Option<fs::File>> {
     let mut path = run_dir.as_os_str().to_owned();
     path.push(".lock");
     let path = PathBuf::from(path);

@@ -31,7 +31,12 @@ pub(super) fn plan_table(plans: &[(PlannedRun, RunState, Action)], with_action: 
         row.push(run.dir.display().to_string());
         rows.push(row);
     }
-    let columns = rows[0].len();
+    aligned_table(&rows)
+}
+
+/// Rows of cells as text, each column padded to its widest cell (the last left ragged).
+pub(crate) fn aligned_table(rows: &[Vec<String>]) -> String {
+    let columns = rows.first().map_or(0, Vec::len);
     let widths: Vec<usize> = (0..columns)
         .map(|c| rows.iter().map(|r| r[c].len()).max().unwrap_or(0))
         .collect();
