@@ -158,8 +158,7 @@ pub fn run_continual(
                     };
                     // Held while the chain (or reference) trains, so that a second
                     // `iob continual run` of the suite leaves it to this one.
-                    let _claim = match claim(&dir) {
-                        Ok(Some(lock)) => lock,
+                    let result = match claim(&dir) {
                         Ok(None) => {
                             println!(
                                 "skipped {}: another `iob continual run` is training it",
@@ -168,20 +167,15 @@ pub fn run_continual(
                             report.lock().expect("report").held_elsewhere += 1;
                             continue;
                         }
-                        Err(err) => {
-                            println!("failed  {}: {err:#}", dir.display());
-                            let mut r = report.lock().expect("report");
-                            r.failed.push((dir, format!("{err:#}")));
-                            continue;
-                        }
-                    };
-                    let result = match job {
-                        Job::Chain(method, seed) => {
-                            run_chain(suite, method, seed, options, &signals, &report)
-                        }
-                        Job::Reference(task, seed) => {
-                            run_reference(suite, &task, seed, options, &signals, &report)
-                        }
+                        Ok(Some(_lock)) => match job {
+                            Job::Chain(method, seed) => {
+                                run_chain(suite, method, seed, options, &signals, &report)
+                            }
+                            Job::Reference(task, seed) => {
+                                run_reference(suite, &task, seed, options, &signals, &report)
+                            }
+                        },
+                        Err(err) => Err(err),
                     };
                     let mut r = report.lock().expect("report");
                     match result {

@@ -69,32 +69,30 @@ pub fn suite_progress(suite: &ContinualSuite) -> Result<SuiteProgress> {
     let mut complete_chains = 0;
     for &method in &suite.methods {
         for &seed in &suite.seeds {
+            // The first task not both trained and evaluated, with its folder's state.
             let mut first_open = None;
             for i in 0..n {
                 let config = suite.resolve(method, seed, i)?;
                 let dir = suite.task_dir(method, seed, i);
                 let state = run_state(&dir, config.run.total_env_steps);
                 note_difference(&dir, &config, &state);
-                if first_open.is_none() {
-                    let evaluated = dir.join(SEQUENCE_EVAL_FILE).is_file();
-                    first_open = match state {
-                        RunState::Done { .. } if evaluated => None,
-                        RunState::Done { .. } => Some((
-                            i,
-                            "trained; its evaluation of every task not written yet".to_owned(),
-                        )),
-                        RunState::Pending if i == 0 => Some((i, String::new())),
-                        other => Some((i, other.to_string())),
-                    };
+                let evaluated = dir.join(SEQUENCE_EVAL_FILE).is_file();
+                if first_open.is_none() && !(matches!(state, RunState::Done { .. }) && evaluated) {
+                    first_open = Some((i, state));
                 }
             }
+            let at = |i: usize| format!("task {} of {n} ({})", i + 1, suite.tasks[i]);
             let state = match first_open {
                 None => {
                     complete_chains += 1;
                     format!("done ({n} of {n} tasks)")
                 }
-                Some((0, s)) if s.is_empty() => "pending".to_owned(),
-                Some((i, s)) => format!("task {} of {n} ({}): {s}", i + 1, suite.tasks[i]),
+                Some((0, RunState::Pending)) => "pending".to_owned(),
+                Some((i, RunState::Done { .. })) => format!(
+                    "{}: trained; its evaluation of every task not written yet",
+                    at(i)
+                ),
+                Some((i, state)) => format!("{}: {state}", at(i)),
             };
             rows.push(vec![
                 method.name().to_owned(),
