@@ -357,7 +357,7 @@ fn every_shipped_suite_resolves_and_validates() {
         .output()
         .unwrap();
     assert!(
-        text(&paper.stdout).contains("all 90 runs (0 done, 0 partial, 90 pending)"),
+        text(&paper.stdout).contains("all 180 runs (0 done, 0 partial, 180 pending)"),
         "{}",
         show(&paper)
     );
