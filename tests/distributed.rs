@@ -875,6 +875,10 @@ fn haar_launch_runs_to_completion(transport: &str) {
         summary["rejected_batches"].as_object().unwrap().is_empty(),
         "{summary}"
     );
+    // The learner logs the high level's option probabilities (one source: all on it).
+    let updates = std::fs::read_to_string(run.join("updates.csv")).unwrap();
+    let header = updates.lines().next().unwrap();
+    assert!(header.ends_with(",option_random,high_alpha"), "{header}");
     let counters = read_json(&run.join("checkpoints/learner.json"));
     assert_eq!(counters["env_steps"], summary["env_steps"]);
     for log in ["learner", "actor-0", "actor-1"] {

@@ -450,6 +450,8 @@ pub(crate) struct HighMetrics {
     pub entropy: f64,
     pub q: Tensor,
     pub target_mean: f64,
+    /// π_h's mean probability of each option over the minibatch's block-start states.
+    pub option_probs: Vec<f64>,
 }
 
 /// The high level: π_h, the soft Q-networks and their targets, α_h and their optimisers.
@@ -603,6 +605,12 @@ impl HighLevel {
             entropy: entropy.mean(Kind::Float).double_value(&[]),
             q: Tensor::stack(&q, 0).detach(),
             target_mean: target.mean(Kind::Float).double_value(&[]),
+            option_probs: Vec::<f64>::try_from(
+                p.detach()
+                    .mean_dim(0, false, Kind::Float)
+                    .to_kind(Kind::Double),
+            )
+            .expect("a vector of option probabilities"),
         }
     }
 

@@ -86,6 +86,13 @@ pub struct UpdateMetrics {
     pub f_max_mean: Option<f64>,
     /// Mean over states of β_s / β (1 with `beta_mode = "constant"`), when guidance is active.
     pub beta_weight: Option<f64>,
+    /// HAAR: the high level's mean probability of each option (the sources, in order) over
+    /// its minibatch's block-start states; empty for the other algorithms.
+    #[serde(default)]
+    pub option_probs: Vec<f64>,
+    /// HAAR: the high level's α_h (with fine-tuned skills `alpha` is the low level's).
+    #[serde(default)]
+    pub high_alpha: Option<f64>,
     /// Share of states with β_s > 0, when guidance is active.
     pub beta_active_share: Option<f64>,
     /// Mean best-minus-second eq. 6 score margin, when guidance is active.
@@ -714,9 +721,15 @@ impl Agent {
             })?;
         let h = self.haar.as_mut().expect("HAAR's high level");
         let m = h.update(&self.cfg, &batch);
+        let high_alpha = Some(h.alpha());
         if self.cfg.haar_finetune {
             // The low level learns from the auxiliary reward of the high level just updated.
-            return self.update_low_level(replay);
+            let low = self.update_low_level(replay)?;
+            return Ok(UpdateMetrics {
+                option_probs: m.option_probs,
+                high_alpha,
+                ..low
+            });
         }
         self.updates += 1;
         let h = self.haar.as_ref().expect("HAAR's high level");
@@ -733,6 +746,8 @@ impl Agent {
             q_min: m.q.min().double_value(&[]),
             q_max: m.q.max().double_value(&[]),
             target_mean: m.target_mean,
+            option_probs: m.option_probs,
+            high_alpha,
             ..UpdateMetrics::default()
         })
     }

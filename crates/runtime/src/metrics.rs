@@ -40,6 +40,20 @@ pub fn candidate_columns(behavior: &Behavior, algorithm: Algorithm) -> Vec<Strin
     }
 }
 
+/// CSV column names of HAAR's high level: π_h's mean probability of each option (the
+/// sources), then its α_h; empty for the other algorithms.
+pub fn option_columns(behavior: &Behavior, algorithm: Algorithm) -> Vec<String> {
+    if algorithm != Algorithm::Haar {
+        return Vec::new();
+    }
+    behavior
+        .source_names()
+        .into_iter()
+        .map(|n| format!("option_{n}"))
+        .chain(["high_alpha".to_owned()])
+        .collect()
+}
+
 pub fn progress_bar(show: bool, total: u64, at: u64) -> indicatif::ProgressBar {
     if !show {
         return indicatif::ProgressBar::hidden();
@@ -119,6 +133,10 @@ pub struct MetricsWindow {
     value_updates: u64,
     f_max: f64,
     f_max_updates: u64,
+    /// HAAR's high level: summed option probabilities and α_h, with the updates that had them.
+    options: Vec<f64>,
+    high_alpha: f64,
+    option_updates: u64,
 }
 
 impl MetricsWindow {
@@ -138,6 +156,14 @@ impl MetricsWindow {
         if let Some(f) = m.f_max_mean {
             self.f_max += f;
             self.f_max_updates += 1;
+        }
+        if !m.option_probs.is_empty() {
+            self.options.resize(m.option_probs.len(), 0.0);
+            for (o, p) in self.options.iter_mut().zip(&m.option_probs) {
+                *o += p;
+            }
+            self.high_alpha += m.high_alpha.unwrap_or(0.0);
+            self.option_updates += 1;
         }
         self.updates += 1;
         self.critic_loss += m.critic_loss;
@@ -167,14 +193,16 @@ impl MetricsWindow {
         self.guidance.iter().map(|f| f / g).collect()
     }
 
-    /// One `updates.csv` row. `behavior_guided` adds the Behavior-π column, which only a
-    /// process that acts can fill.
+    /// One `updates.csv` row. `names` are the guidance columns ([`candidate_columns`]),
+    /// `options` HAAR's ([`option_columns`]); `behavior_guided` adds the Behavior-π column,
+    /// which only a process that acts can fill.
     pub fn row<'a>(
         &self,
         t: u64,
         updates: u64,
         steps_per_sec: f64,
         names: &'a [String],
+        options: &'a [String],
         behavior_guided: bool,
     ) -> Vec<(&'a str, f64)> {
         let n = self.updates.max(1) as f64;
@@ -217,6 +245,15 @@ impl MetricsWindow {
         let fractions = self.guidance_fractions();
         for (i, name) in names.iter().enumerate() {
             row.push((name.as_str(), fractions.get(i).copied().unwrap_or(0.0)));
+        }
+        if let Some((high_alpha, option_names)) = options.split_last() {
+            // HAAR: which sources the high level chooses, and the α_h that holds its entropy.
+            let o = self.option_updates.max(1) as f64;
+            for (i, name) in option_names.iter().enumerate() {
+                let p = self.options.get(i).copied().unwrap_or(0.0);
+                row.push((name.as_str(), p / o));
+            }
+            row.push((high_alpha.as_str(), self.high_alpha / o));
         }
         row
     }

@@ -26,7 +26,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::envs::{make_run_env, make_sources};
 use crate::metrics::{
-    EvalRecord, MetricsWindow, boundary_seed, candidate_columns, next_multiple, progress_bar,
+    EvalRecord, MetricsWindow, boundary_seed, candidate_columns, next_multiple, option_columns,
+    progress_bar,
 };
 use crate::run_dir::{CsvLog, RunDir, read_checkpoint_state};
 use crate::run_end::Resumable;
@@ -108,6 +109,8 @@ struct Trainer {
     episode_success: Vec<bool>,
     /// CSV column per guidance candidate (Figure 5); empty for SAC.
     candidate_names: Vec<String>,
+    /// HAAR's high-level columns of `updates.csv` (empty for the other algorithms).
+    option_names: Vec<String>,
     /// MAMBA's roll-in/roll-out episodes (`None` for the other algorithms): the sources act
     /// in the roll-outs, and their Monte-Carlo returns go to the agent's V^k.
     rollouts: Option<Rollouts>,
@@ -162,6 +165,7 @@ impl Trainer {
             .context("cannot plan MAMBA's roll-outs")?;
         let end = RunEnd::new(&config, &run, make_run_env(&config)?, TRAINER_STATE)?;
         let candidate_names = candidate_columns(&behavior, cfg.algorithm);
+        let option_names = option_columns(&behavior, cfg.algorithm);
         let curve = match &config.continual {
             Some(c) if c.curve_episodes > 0 => Some(SequenceCurve::new(&config, c, &run)?),
             _ => None,
@@ -180,6 +184,7 @@ impl Trainer {
             end,
             state,
             candidate_names,
+            option_names,
             rollouts,
         })
     }
@@ -244,6 +249,7 @@ impl Trainer {
                     self.agent.updates(),
                     (t - start_steps) as f64 / elapsed,
                     &self.candidate_names,
+                    &self.option_names,
                     true,
                 ))?;
                 window = MetricsWindow::new(cfg.agent.algorithm);

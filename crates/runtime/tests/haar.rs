@@ -55,6 +55,35 @@ fn options(out: &std::path::Path) -> TrainOptions {
     }
 }
 
+/// `updates.csv` has HAAR's high-level columns: one `option_<source>` per option, whose
+/// probabilities sum to 1 on every row logged after the first updates, then `high_alpha`.
+fn assert_high_level_columns(updates: &str, options: usize) {
+    let mut lines = updates.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let option_cols: Vec<usize> = (0..header.len())
+        .filter(|&i| header[i].starts_with("option_"))
+        .collect();
+    assert_eq!(option_cols.len(), options, "{header:?}");
+    let alpha_col = header.iter().position(|&h| h == "high_alpha").unwrap();
+    assert_eq!(alpha_col, option_cols[options - 1] + 1, "{header:?}");
+    let updates_col = header.iter().position(|&h| h == "updates").unwrap();
+    let mut checked = 0;
+    for line in lines {
+        let row: Vec<f64> = line.split(',').map(|v| v.parse().unwrap()).collect();
+        if row[updates_col] < 100.0 {
+            continue; // rows before (or at) the first updates average in no high-level step
+        }
+        let total: f64 = option_cols.iter().map(|&i| row[i]).sum();
+        assert!(
+            (total - 1.0).abs() < 1e-4,
+            "option probabilities sum to {total}: {line}"
+        );
+        assert!(row[alpha_col] > 0.0, "{line}");
+        checked += 1;
+    }
+    assert!(checked > 0, "no row after the first updates:\n{updates}");
+}
+
 #[test]
 fn a_haar_run_trains_evaluates_and_checkpoints_end_to_end() {
     let dir = tempfile::tempdir().unwrap();
@@ -90,6 +119,7 @@ fn a_haar_run_trains_evaluates_and_checkpoints_end_to_end() {
     let updates = std::fs::read_to_string(out.join("updates.csv")).unwrap();
     let header = updates.lines().next().unwrap();
     assert!(!header.contains("guidance_"), "{header}");
+    assert_high_level_columns(&updates, 2);
 
     // The evaluator thread's snapshots (the high level, its own sources) act as the live
     // learner does: the same eval.csv as evaluating inline, byte for byte.
@@ -113,6 +143,10 @@ fn resumes(extra: &str) {
     assert_eq!(config.agent.haar_finetune, extra.is_empty());
     let straight = dir.path().join("straight");
     train(&config, &options(&straight)).unwrap();
+    assert_high_level_columns(
+        &std::fs::read_to_string(straight.join("updates.csv")).unwrap(),
+        2,
+    );
     // Stopped at its first checkpoint (300: every episode, and so every option block, has
     // just ended), then resumed to the end.
     let split = dir.path().join("split");

@@ -52,7 +52,9 @@ use self::exactly_once::Delivered;
 use self::rates::Rates;
 use self::registry::LearnerShared;
 use crate::envs::{make_env, make_sources};
-use crate::metrics::{EvalRecord, MetricsWindow, candidate_columns, crossed, progress_bar};
+use crate::metrics::{
+    EvalRecord, MetricsWindow, candidate_columns, crossed, option_columns, progress_bar,
+};
 use crate::rate_limiter::RateLimiter;
 use crate::run_dir::{CsvLog, RunDir, write_atomic};
 use crate::run_end::{Outcome, Resumable, RunEnd, TrainSummary};
@@ -150,6 +152,8 @@ struct Learner {
     broadcaster: WeightsBroadcaster,
     rejects: Arc<RejectCounters>,
     candidate_names: Vec<String>,
+    /// HAAR's high-level columns of `updates.csv` (empty for the other algorithms).
+    option_names: Vec<String>,
     guidance: Vec<f64>,
     resumed_from: Option<u64>,
     /// [`LearnerOptions::ingest_only`].
@@ -283,6 +287,7 @@ impl Learner {
             })?;
         write_atomic(&run.root().join(ADDR_FILE), local.to_string().as_bytes())?;
         let candidate_names = candidate_columns(&behavior, config.agent.algorithm);
+        let option_names = option_columns(&behavior, config.agent.algorithm);
         let end = RunEnd::new(&config, &run, eval_env, LEARNER_STATE)?;
         Ok(Self {
             config,
@@ -300,6 +305,7 @@ impl Learner {
             },
             rejects,
             candidate_names,
+            option_names,
             guidance: Vec::new(),
             resumed_from,
             ingest_only: options.ingest_only,
@@ -639,6 +645,7 @@ impl Learner {
                 self.agent.updates(),
                 (t - start_steps) as f64 / elapsed,
                 &self.candidate_names,
+                &self.option_names,
                 false,
             );
             logs.updates.write(&row)?;
