@@ -84,8 +84,6 @@ pub struct UpdateMetrics {
     /// MAMBA: the mean f^max(s') of the critics' minibatches, once it is defined.
     #[serde(default)]
     pub f_max_mean: Option<f64>,
-    /// Mean over states of β_s / β (1 with `beta_mode = "constant"`), when guidance is active.
-    pub beta_weight: Option<f64>,
     /// HAAR: the high level's mean probability of each option (the sources, in order) over
     /// its minibatch's block-start states; empty for the other algorithms.
     #[serde(default)]
@@ -93,6 +91,8 @@ pub struct UpdateMetrics {
     /// HAAR: the high level's α_h (with fine-tuned skills `alpha` is the low level's).
     #[serde(default)]
     pub high_alpha: Option<f64>,
+    /// Mean over states of β_s / β (1 with `beta_mode = "constant"`), when guidance is active.
+    pub beta_weight: Option<f64>,
     /// Share of states with β_s > 0, when guidance is active.
     pub beta_active_share: Option<f64>,
     /// Mean best-minus-second eq. 6 score margin, when guidance is active.

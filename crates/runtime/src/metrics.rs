@@ -40,8 +40,8 @@ pub fn candidate_columns(behavior: &Behavior, algorithm: Algorithm) -> Vec<Strin
     }
 }
 
-/// CSV column names of HAAR's high level: π_h's mean probability of each option (the
-/// sources), then its α_h; empty for the other algorithms.
+/// CSV column names of HAAR's options: π_h's mean probability of each source (`row` adds
+/// `high_alpha` after them); empty for the other algorithms.
 pub fn option_columns(behavior: &Behavior, algorithm: Algorithm) -> Vec<String> {
     if algorithm != Algorithm::Haar {
         return Vec::new();
@@ -50,7 +50,6 @@ pub fn option_columns(behavior: &Behavior, algorithm: Algorithm) -> Vec<String> 
         .source_names()
         .into_iter()
         .map(|n| format!("option_{n}"))
-        .chain(["high_alpha".to_owned()])
         .collect()
 }
 
@@ -246,14 +245,14 @@ impl MetricsWindow {
         for (i, name) in names.iter().enumerate() {
             row.push((name.as_str(), fractions.get(i).copied().unwrap_or(0.0)));
         }
-        if let Some((high_alpha, option_names)) = options.split_last() {
+        if !options.is_empty() {
             // HAAR: which sources the high level chooses, and the α_h that holds its entropy.
             let o = self.option_updates.max(1) as f64;
-            for (i, name) in option_names.iter().enumerate() {
+            for (i, name) in options.iter().enumerate() {
                 let p = self.options.get(i).copied().unwrap_or(0.0);
                 row.push((name.as_str(), p / o));
             }
-            row.push((high_alpha.as_str(), self.high_alpha / o));
+            row.push(("high_alpha", self.high_alpha / o));
         }
         row
     }
