@@ -417,6 +417,28 @@ fn a_failed_run_is_reported_with_its_log_and_provenance_names_the_commit() {
     assert_eq!(record["commit"], head.as_str());
     // base.toml and suite.toml are untracked.
     assert_eq!(record["dirty"], true);
+    // The binary was built from this repository's HEAD, not the test checkout's: the record
+    // names the code that ran, and the grid says that the two differ.
+    let built = Command::new("git")
+        .args(["rev-parse", "HEAD"])
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .ok()
+        .filter(|o| o.status.success())
+        .map(|o| text(&o.stdout).trim().to_owned());
+    match built {
+        Some(built) => {
+            assert_eq!(record["build_commit"], built.as_str());
+            assert!(
+                text(&out.stderr).contains(&format!(
+                    "built from commit {built}, the checkout is at {head}"
+                )),
+                "{}",
+                show(&out)
+            );
+        }
+        None => assert!(record["build_commit"].is_null()),
+    }
 }
 
 /// Two grids on one suite at once (e.g. one per core, started a minute apart) share the

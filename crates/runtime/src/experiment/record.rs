@@ -11,6 +11,9 @@ use super::suite::Suite;
 /// Provenance of one run of a grid, `<run_dir>/experiment.json` (read by `iob report`).
 pub const EXPERIMENT_FILE: &str = "experiment.json";
 
+/// The commit this binary was built from (see `build.rs`), if it was built in a checkout.
+pub const BUILD_COMMIT: Option<&str> = option_env!("IOB_BUILD_COMMIT");
+
 /// `<run_dir>/experiment.json`: which grid cell a run folder is, and what code ran it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ExperimentRecord {
@@ -22,6 +25,11 @@ pub struct ExperimentRecord {
     pub commit: Option<String>,
     /// Whether that checkout had uncommitted changes (null outside a checkout).
     pub dirty: Option<bool>,
+    /// The commit the running binary was built from (HEAD when it was built; null for a
+    /// build outside a checkout, and in records written before it was kept). It differs
+    /// from `commit` when the grid ran a binary built elsewhere or earlier.
+    #[serde(default)]
+    pub build_commit: Option<String>,
     pub iob_version: String,
     /// First start, RFC 3339 UTC.
     pub started_at: String,
@@ -44,6 +52,7 @@ pub(super) fn new_record(
         seed: run.seed,
         commit: commit.clone(),
         dirty,
+        build_commit: BUILD_COMMIT.map(str::to_owned),
         iob_version: env!("CARGO_PKG_VERSION").to_owned(),
         started_at: now,
         resumed_at: Vec::new(),

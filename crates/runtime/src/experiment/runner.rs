@@ -13,7 +13,9 @@ use anyhow::{Context, Result, ensure};
 use super::plan::{
     Action, GridFilter, PlannedRun, RUNNING_FILE, RunState, decide, missing_sources, plan,
 };
-use super::record::{EXPERIMENT_FILE, ExperimentRecord, git_provenance, new_record, rfc3339_utc};
+use super::record::{
+    BUILD_COMMIT, EXPERIMENT_FILE, ExperimentRecord, git_provenance, new_record, rfc3339_utc,
+};
 use super::status::{count_states, plan_table};
 use super::suite::Suite;
 use crate::run_dir::write_atomic;
@@ -86,6 +88,16 @@ pub fn run_experiment(suite: &Suite, options: &ExperimentOptions) -> Result<Expe
         });
     }
     let (commit, dirty) = git_provenance();
+    if let (Some(checkout), Some(built)) = (&commit, BUILD_COMMIT)
+        && checkout != built
+    {
+        // Legitimate (a binary kept aside while the checkout moves on), but the record
+        // must not let `commit` pass for the code that ran: it keeps both.
+        eprintln!(
+            "warning: this binary was built from commit {built}, the checkout is at {checkout}; \
+             each run's experiment.json records both (`build_commit`, `commit`)"
+        );
+    }
     let held_elsewhere = plans
         .iter()
         .filter(|(_, state, _)| matches!(state, RunState::Running { .. }))
