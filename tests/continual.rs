@@ -2,9 +2,9 @@
 //! PackNet+IOB through a two-task sequence (PackNet's first task evaluates the same after
 //! the second, Fine-tuning's does not), a second run skips everything, and a sequence
 //! stopped with SIGTERM mid-task resumes to the same evaluations as one never stopped (and
-//! refuses to, naming the key, when the suite changed meanwhile); `iob continual status`
-//! and `run --dry-run` say where each chain stands, and a chain another run holds is left
-//! to it.
+//! refuses to, naming the key, when the suite changed meanwhile), each run keeping its
+//! provenance (`provenance.json`); `iob continual status` and `run --dry-run` say where
+//! each chain stands, and a chain another run holds is left to it.
 
 use std::fs;
 use std::path::Path;
@@ -28,6 +28,23 @@ fn show(out: &Output) -> String {
         text(&out.stdout),
         text(&out.stderr)
     )
+}
+
+fn json(path: &Path) -> serde_json::Value {
+    let body = fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    serde_json::from_str(&body).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+/// The commit the binary under test was built from: this repository's HEAD (None
+/// outside a checkout).
+fn this_repository_head() -> Option<String> {
+    Command::new("git")
+        .args(["rev-parse", "HEAD"])
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .ok()
+        .filter(|o| o.status.success())
+        .map(|o| text(&o.stdout).trim().to_owned())
 }
 
 /// A two-task point-reach sequence, `methods` × seed 1, 600 steps a task.
@@ -124,6 +141,26 @@ fn packnet_remembers_its_first_task_exactly_and_fine_tuning_does_not() {
             method == "packnet-iob",
             "only PackNet+IOB reuses the first task's policy"
         );
+    }
+    // Each task run and the reference say which run of the suite they are and which commit
+    // the binary was built from (the temporary folder is no checkout: `commit` is null).
+    let built = this_repository_head();
+    let records = [
+        ("finetune/seed-1/00-point-reach", "finetune", Some(0)),
+        ("packnet/seed-1/01-point-reach", "packnet", Some(1)),
+        ("packnet-iob/seed-1/01-point-reach", "packnet-iob", Some(1)),
+        ("reference/point-reach/sac/seed-1", "reference", None),
+    ];
+    for (run, method, task_index) in records {
+        let record = json(&dir.path().join("results").join(run).join("provenance.json"));
+        assert_eq!(record["suite"], "t", "{run}: {record}");
+        assert_eq!(record["method"], method, "{run}: {record}");
+        assert_eq!(record["seed"], 1, "{run}: {record}");
+        assert_eq!(record["task"], "point-reach", "{run}: {record}");
+        assert_eq!(record["task_index"], serde_json::json!(task_index), "{run}");
+        assert!(record["commit"].is_null(), "{run}: {record}");
+        assert_eq!(record["build_commit"], serde_json::json!(built), "{run}");
+        assert_eq!(record["resumed_at"], serde_json::json!([]), "{run}");
     }
     let again = iob(dir.path())
         .args(["continual", "run", "--suite", "suite.toml"])
@@ -255,6 +292,12 @@ fn a_sequence_stopped_mid_task_resumes_to_the_same_evaluations() {
         text(&out.stdout).contains("resumed results/packnet/seed-1/01-point-reach"),
         "{}",
         show(&out)
+    );
+    let record = json(&second.join("provenance.json"));
+    assert_eq!(
+        record["resumed_at"].as_array().map(Vec::len),
+        Some(1),
+        "the resume is on record: {record}"
     );
     let csv = "results/packnet/seed-1/continual_eval.csv";
     assert_eq!(

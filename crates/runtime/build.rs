@@ -21,13 +21,18 @@ fn main() {
     let Some(git_dir) = git(&["rev-parse", "--absolute-git-dir"]).map(PathBuf::from) else {
         return; // not built from a checkout: the record says null
     };
+    // In a linked worktree HEAD is the worktree's own, the branches the repository's.
+    let common_dir = git(&["rev-parse", "--path-format=absolute", "--git-common-dir"])
+        .map_or_else(|| git_dir.clone(), PathBuf::from);
     // A new commit moves HEAD or the branch it points to (loose or packed).
     // (A path that does not exist would make Cargo rerun this script on every build.)
-    for p in ["HEAD", "refs/heads", "packed-refs"] {
-        let path = git_dir.join(p);
-        if path.exists() {
-            println!("cargo:rerun-if-changed={}", path.display());
-        }
+    let watched = [
+        git_dir.join("HEAD"),
+        common_dir.join("refs/heads"),
+        common_dir.join("packed-refs"),
+    ];
+    for path in watched.iter().filter(|p| p.exists()) {
+        println!("cargo:rerun-if-changed={}", path.display());
     }
     if let Some(commit) = git(&["rev-parse", "HEAD"]) {
         println!("cargo:rustc-env=IOB_BUILD_COMMIT={commit}");

@@ -20,6 +20,9 @@
 //! At the end of each task every task of the sequence is evaluated (task `j` with its
 //! PackNet view, the weights owned by tasks `≤ j`), into `<i>-<task>/sequence_eval.json`,
 //! and the chain's `continual_eval.csv` is rewritten from those.
+//!
+//! Each task run (and reference) keeps its provenance, `<run>/provenance.json`: which
+//! chain and task it is, the checkout's commit, and the commit the binary was built from.
 
 mod status;
 mod suite;
@@ -43,7 +46,10 @@ pub use suite::ContinualSuite;
 
 use crate::envs::make_env;
 use crate::evaluator::eval_seed;
-use crate::experiment::{RUNNING_FILE, RunState, claim, config_difference, run_state};
+use crate::experiment::{
+    Provenance, RUNNING_FILE, RunState, claim, config_difference, git_provenance, rfc3339_utc,
+    run_state, warn_if_built_elsewhere,
+};
 use crate::run_dir::write_atomic;
 use crate::run_end::LATEST;
 
@@ -51,6 +57,24 @@ use crate::run_end::LATEST;
 pub const SEQUENCE_EVAL_FILE: &str = "sequence_eval.json";
 /// A chain's evaluations through the sequence, `<out_dir>/<method>/seed-<s>/continual_eval.csv`.
 pub const CONTINUAL_EVAL_FILE: &str = "continual_eval.csv";
+
+/// A task run's (or reference's) provenance, `<run>/provenance.json`.
+pub const PROVENANCE_FILE: &str = "provenance.json";
+
+/// `<run>/provenance.json`: which run of a continual suite a folder is, and what code ran it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ContinualRecord {
+    pub suite: String,
+    /// `finetune`, `packnet` or `packnet-iob`; `reference` for single-task SAC.
+    pub method: String,
+    pub seed: u64,
+    /// The task's place in the sequence (null for a reference).
+    pub task_index: Option<usize>,
+    pub task: String,
+    /// `commit`, `dirty`, `build_commit`, ..., inline.
+    #[serde(flatten)]
+    pub provenance: Provenance,
+}
 
 /// How `iob continual run` runs a suite.
 #[derive(Debug, Clone)]
@@ -133,6 +157,16 @@ pub fn run_continual(
             signals.fetch_add(1, Ordering::SeqCst);
         });
     }
+    let checkout = git_provenance();
+    warn_if_built_elsewhere(&checkout, PROVENANCE_FILE);
+    let report = Mutex::new(ContinualReport::default());
+    let run = Runner {
+        suite,
+        options,
+        signals: &signals,
+        report: &report,
+        checkout: &checkout,
+    };
     let chains: Vec<Job> = suite
         .methods
         .iter()
@@ -140,7 +174,6 @@ pub fn run_continual(
         .chain(references.into_iter().map(|(t, s)| Job::Reference(t, s)))
         .collect();
     let queue = Mutex::new(chains.into_iter());
-    let report = Mutex::new(ContinualReport::default());
     std::thread::scope(|scope| {
         for _ in 0..options.jobs {
             scope.spawn(|| {
@@ -168,12 +201,8 @@ pub fn run_continual(
                             continue;
                         }
                         Ok(Some(_lock)) => match job {
-                            Job::Chain(method, seed) => {
-                                run_chain(suite, method, seed, options, &signals, &report)
-                            }
-                            Job::Reference(task, seed) => {
-                                run_reference(suite, &task, seed, options, &signals, &report)
-                            }
+                            Job::Chain(method, seed) => run.chain(method, seed),
+                            Job::Reference(task, seed) => run.reference(&task, seed),
                         },
                         Err(err) => Err(err),
                     };
@@ -225,117 +254,208 @@ enum Job {
     Reference(String, u64),
 }
 
-/// Trains (or resumes, or skips) the single-task SAC reference on `task`; `Ok(false)` when
-/// stopped by a signal.
-fn run_reference(
-    suite: &ContinualSuite,
-    task: &str,
-    seed: u64,
-    options: &ContinualOptions,
-    signals: &AtomicUsize,
-    report: &Mutex<ContinualReport>,
-) -> Result<bool> {
-    let config = suite.resolve_reference(task, seed)?;
-    let dir = suite.reference_dir(task, seed);
-    run_to_budget(&dir, &config, options, signals, report)
+/// What every job of one `iob continual run` shares.
+struct Runner<'a> {
+    suite: &'a ContinualSuite,
+    options: &'a ContinualOptions,
+    signals: &'a AtomicUsize,
+    report: &'a Mutex<ContinualReport>,
+    /// The checkout's `(commit, dirty)` where the suite was started.
+    checkout: &'a (Option<String>, Option<bool>),
 }
 
-/// Brings one run folder to its budget: skipped when done, resumed when partial, started
-/// (a crashed one set aside first) otherwise; `Ok(false)` when stopped by a signal.
-fn run_to_budget(
-    dir: &Path,
-    config: &RunConfig,
-    options: &ContinualOptions,
-    signals: &AtomicUsize,
-    report: &Mutex<ContinualReport>,
-) -> Result<bool> {
-    let state = run_state(dir, config.run.total_env_steps);
-    match state {
-        RunState::Done { .. } => {
-            if let Ok(Some(difference)) = config_difference(dir, config) {
-                eprintln!(
-                    "warning: {} is done, with a config that differs from what the suite \
-                     resolves now ({difference}); kept as it is (move it away to run it again)",
-                    dir.display()
+impl Runner<'_> {
+    /// Trains (or resumes, or skips) the single-task SAC reference on `task`; `Ok(false)`
+    /// when stopped by a signal.
+    fn reference(&self, task: &str, seed: u64) -> Result<bool> {
+        let config = self.suite.resolve_reference(task, seed)?;
+        let dir = self.suite.reference_dir(task, seed);
+        self.to_budget(&dir, &config, self.record("reference", seed, None, task))
+    }
+
+    /// Trains the tasks of one chain in order; `Ok(false)` when stopped by a signal.
+    fn chain(&self, method: iob_config::ContinualMethod, seed: u64) -> Result<bool> {
+        let suite = self.suite;
+        for i in 0..suite.tasks.len() {
+            let config = suite.resolve(method, seed, i)?;
+            let dir = suite.task_dir(method, seed, i);
+            let record = self.record(method.name(), seed, Some(i), &suite.tasks[i]);
+            if !self.to_budget(&dir, &config, record)? {
+                return Ok(false);
+            }
+            if !dir.join(SEQUENCE_EVAL_FILE).is_file() {
+                let eval = evaluate_sequence(suite, &config, method, seed, i, &dir)?;
+                write_atomic(
+                    &dir.join(SEQUENCE_EVAL_FILE),
+                    &serde_json::to_vec_pretty(&eval)?,
+                )?;
+                let mean = eval.tasks.iter().map(|t| t.success_rate).sum::<f64>()
+                    / eval.tasks.len() as f64;
+                println!(
+                    "{} seed {seed}: after task {i} ({}), mean success over the {} tasks {mean:.2}",
+                    method.name(),
+                    suite.tasks[i],
+                    eval.tasks.len()
                 );
             }
-            return Ok(true);
+            write_chain_csv(suite, method, seed)?;
         }
-        RunState::Running { pid } => {
-            bail!("{} is being trained by process {pid}", dir.display())
-        }
-        _ => {}
+        Ok(true)
     }
-    if signals.load(Ordering::SeqCst) > 0 {
-        return Ok(false);
-    }
-    let resume = matches!(state, RunState::Partial { .. });
-    let stored_differs = |dir: &Path| {
-        config_difference(dir, config)
-            .with_context(|| format!("run {} cannot be resumed", dir.display()))
-    };
-    if resume && let Some(difference) = stored_differs(dir)? {
-        bail!(
-            "the partial run {} was started with a config ({}) that differs from what the \
-             suite resolves now ({difference}); restore the suite, or move that run folder \
-             away to start it afresh",
-            dir.display(),
-            dir.join("config.toml").display()
-        );
-    }
-    if matches!(state, RunState::Crashed) {
-        set_aside(dir)?;
-    }
-    let finished = train_task(dir, config, resume, &options.exe, signals)?;
-    report.lock().expect("report").trained += 1;
-    if !finished {
-        return Ok(false);
-    }
-    ensure!(
-        matches!(
-            run_state(dir, config.run.total_env_steps),
-            RunState::Done { .. }
-        ),
-        "{} ended without reaching its budget; see {}",
-        dir.display(),
-        dir.join("logs/train.log").display()
-    );
-    Ok(true)
-}
 
-/// Trains the tasks of one chain in order; `Ok(false)` when stopped by a signal.
-fn run_chain(
-    suite: &ContinualSuite,
-    method: iob_config::ContinualMethod,
-    seed: u64,
-    options: &ContinualOptions,
-    signals: &AtomicUsize,
-    report: &Mutex<ContinualReport>,
-) -> Result<bool> {
-    for i in 0..suite.tasks.len() {
-        let config = suite.resolve(method, seed, i)?;
-        let dir = suite.task_dir(method, seed, i);
-        if !run_to_budget(&dir, &config, options, signals, report)? {
+    /// The provenance a run of this suite starts with now.
+    fn record(
+        &self,
+        method: &str,
+        seed: u64,
+        task_index: Option<usize>,
+        task: &str,
+    ) -> ContinualRecord {
+        ContinualRecord {
+            suite: self.suite.name.clone(),
+            method: method.to_owned(),
+            seed,
+            task_index,
+            task: task.to_owned(),
+            provenance: Provenance::started(self.checkout),
+        }
+    }
+
+    /// Brings one run folder to its budget: skipped when done, resumed when partial,
+    /// started (a crashed one set aside first) otherwise; `Ok(false)` when stopped by a
+    /// signal.
+    fn to_budget(&self, dir: &Path, config: &RunConfig, record: ContinualRecord) -> Result<bool> {
+        let state = run_state(dir, config.run.total_env_steps);
+        match state {
+            RunState::Done { .. } => {
+                if let Ok(Some(difference)) = config_difference(dir, config) {
+                    eprintln!(
+                        "warning: {} is done, with a config that differs from what the suite \
+                         resolves now ({difference}); kept as it is (move it away to run it again)",
+                        dir.display()
+                    );
+                }
+                return Ok(true);
+            }
+            RunState::Running { pid } => {
+                bail!("{} is being trained by process {pid}", dir.display())
+            }
+            _ => {}
+        }
+        if self.signals.load(Ordering::SeqCst) > 0 {
             return Ok(false);
         }
-        if !dir.join(SEQUENCE_EVAL_FILE).is_file() {
-            let eval = evaluate_sequence(suite, &config, method, seed, i, &dir)?;
-            write_atomic(
-                &dir.join(SEQUENCE_EVAL_FILE),
-                &serde_json::to_vec_pretty(&eval)?,
-            )?;
-            let mean =
-                eval.tasks.iter().map(|t| t.success_rate).sum::<f64>() / eval.tasks.len() as f64;
-            println!(
-                "{} seed {seed}: after task {i} ({}), mean success over the {} tasks {mean:.2}",
-                method.name(),
-                suite.tasks[i],
-                eval.tasks.len()
+        let resume = matches!(state, RunState::Partial { .. });
+        let stored_differs = |dir: &Path| {
+            config_difference(dir, config)
+                .with_context(|| format!("run {} cannot be resumed", dir.display()))
+        };
+        if resume && let Some(difference) = stored_differs(dir)? {
+            bail!(
+                "the partial run {} was started with a config ({}) that differs from what the \
+                 suite resolves now ({difference}); restore the suite, or move that run folder \
+                 away to start it afresh",
+                dir.display(),
+                dir.join("config.toml").display()
             );
         }
-        write_chain_csv(suite, method, seed)?;
+        if matches!(state, RunState::Crashed) {
+            set_aside(dir)?;
+        }
+        let finished = self.train_task(dir, config, resume, record)?;
+        self.report.lock().expect("report").trained += 1;
+        if !finished {
+            return Ok(false);
+        }
+        ensure!(
+            matches!(
+                run_state(dir, config.run.total_env_steps),
+                RunState::Done { .. }
+            ),
+            "{} ended without reaching its budget; see {}",
+            dir.display(),
+            dir.join("logs/train.log").display()
+        );
+        Ok(true)
     }
-    Ok(true)
+
+    /// Runs one task's `train` child to its end, its provenance written (or its resume
+    /// added) first; `Ok(false)` when a signal stopped it.
+    fn train_task(
+        &self,
+        dir: &Path,
+        config: &RunConfig,
+        resume: bool,
+        mut record: ContinualRecord,
+    ) -> Result<bool> {
+        let exe = &self.options.exe;
+        let record_path = dir.join(PROVENANCE_FILE);
+        let mut command = Command::new(exe);
+        command.arg("train");
+        if resume {
+            // A folder from before provenance was kept starts its record at this resume.
+            if let Some(stored) = fs::read_to_string(&record_path)
+                .ok()
+                .and_then(|t| serde_json::from_str::<ContinualRecord>(&t).ok())
+            {
+                record = stored;
+            }
+            record
+                .provenance
+                .resumed_at
+                .push(rfc3339_utc(SystemTime::now()));
+            command.arg("--resume").arg(dir);
+        } else {
+            fs::create_dir_all(dir.join("logs"))
+                .with_context(|| format!("cannot create run folder {}", dir.display()))?;
+            let config_path = dir.join("config.toml");
+            write_atomic(&config_path, config.to_toml().as_bytes())?;
+            command
+                .arg("--config")
+                .arg(&config_path)
+                .arg("--out")
+                .arg(dir);
+        }
+        write_atomic(&record_path, &serde_json::to_vec_pretty(&record)?)?;
+        command.arg("--no-progress");
+        fs::create_dir_all(dir.join("logs"))
+            .with_context(|| format!("cannot create {}", dir.join("logs").display()))?;
+        let (out, err) = crate::launch::log_file(&dir.join("logs").join("train.log"))?;
+        let mut child: Child = command
+            .stdin(Stdio::null())
+            .stdout(out)
+            .stderr(err)
+            .spawn()
+            .with_context(|| format!("cannot start {}", exe.display()))?;
+        // What `iob continual status` reads to say the task is training now.
+        write_atomic(&dir.join(RUNNING_FILE), child.id().to_string().as_bytes())?;
+        println!(
+            "{} {} ({}, {} steps)",
+            if resume { "resumed" } else { "started" },
+            dir.display(),
+            config.env.task,
+            config.run.total_env_steps
+        );
+        let mut terminated = false;
+        let status = loop {
+            if let Some(status) = child.try_wait().context("cannot wait for a task run")? {
+                break status;
+            }
+            if self.signals.load(Ordering::SeqCst) > 0 && !terminated {
+                terminated = true;
+                crate::launch::terminate(&child);
+            }
+            std::thread::sleep(Duration::from_millis(100));
+        };
+        let _ = fs::remove_file(dir.join(RUNNING_FILE));
+        ensure!(
+            status.success(),
+            "{} failed ({status}); log: {}",
+            dir.display(),
+            dir.join("logs").join("train.log").display()
+        );
+        Ok(!terminated)
+    }
 }
 
 /// Moves a run folder that died before its first checkpoint aside.
@@ -353,69 +473,6 @@ fn set_aside(dir: &Path) -> Result<()> {
         PathBuf::from(&aside).display()
     );
     Ok(())
-}
-
-/// Runs one task's `train` child to its end; `Ok(false)` when a signal stopped it.
-fn train_task(
-    dir: &Path,
-    config: &RunConfig,
-    resume: bool,
-    exe: &Path,
-    signals: &AtomicUsize,
-) -> Result<bool> {
-    let mut command = Command::new(exe);
-    command.arg("train");
-    if resume {
-        command.arg("--resume").arg(dir);
-    } else {
-        fs::create_dir_all(dir.join("logs"))
-            .with_context(|| format!("cannot create run folder {}", dir.display()))?;
-        let config_path = dir.join("config.toml");
-        write_atomic(&config_path, config.to_toml().as_bytes())?;
-        command
-            .arg("--config")
-            .arg(&config_path)
-            .arg("--out")
-            .arg(dir);
-    }
-    command.arg("--no-progress");
-    fs::create_dir_all(dir.join("logs"))
-        .with_context(|| format!("cannot create {}", dir.join("logs").display()))?;
-    let (out, err) = crate::launch::log_file(&dir.join("logs").join("train.log"))?;
-    let mut child: Child = command
-        .stdin(Stdio::null())
-        .stdout(out)
-        .stderr(err)
-        .spawn()
-        .with_context(|| format!("cannot start {}", exe.display()))?;
-    // What `iob continual status` reads to say the task is training now.
-    write_atomic(&dir.join(RUNNING_FILE), child.id().to_string().as_bytes())?;
-    println!(
-        "{} {} ({}, {} steps)",
-        if resume { "resumed" } else { "started" },
-        dir.display(),
-        config.env.task,
-        config.run.total_env_steps
-    );
-    let mut terminated = false;
-    let status = loop {
-        if let Some(status) = child.try_wait().context("cannot wait for a task run")? {
-            break status;
-        }
-        if signals.load(Ordering::SeqCst) > 0 && !terminated {
-            terminated = true;
-            crate::launch::terminate(&child);
-        }
-        std::thread::sleep(Duration::from_millis(100));
-    };
-    let _ = fs::remove_file(dir.join(RUNNING_FILE));
-    ensure!(
-        status.success(),
-        "{} failed ({status}); log: {}",
-        dir.display(),
-        dir.join("logs").join("train.log").display()
-    );
-    Ok(!terminated)
 }
 
 /// Evaluates every task of the sequence with the final networks of task `after` (task

@@ -12,7 +12,10 @@ mod suite;
 
 pub(crate) use plan::RUNNING_FILE;
 pub use plan::{GridFilter, PlannedRun, RunState, config_difference, run_state};
-pub use record::{EXPERIMENT_FILE, ExperimentRecord, rfc3339_utc};
+pub use record::{
+    EXPERIMENT_FILE, ExperimentRecord, Provenance, git_provenance, rfc3339_utc,
+    warn_if_built_elsewhere,
+};
 pub(crate) use runner::claim;
 pub use runner::{ExperimentOptions, ExperimentReport, run_experiment};
 pub(crate) use status::aligned_table;

@@ -21,13 +21,23 @@ pub struct ExperimentRecord {
     pub method: String,
     pub target: String,
     pub seed: u64,
-    /// `git rev-parse HEAD` in the directory the grid ran from (null outside a checkout).
+    /// Written inline (`commit`, `dirty`, `build_commit`, ...), as before it was shared.
+    #[serde(flatten)]
+    pub provenance: Provenance,
+}
+
+/// What code ran a run and when: the part of a run's record that grids and continual
+/// suites share.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Provenance {
+    /// `git rev-parse HEAD` in the directory the run was started from (null outside a
+    /// checkout).
     pub commit: Option<String>,
     /// Whether that checkout had uncommitted changes (null outside a checkout).
     pub dirty: Option<bool>,
     /// The commit the running binary was built from (HEAD when it was built; null for a
     /// build outside a checkout, and in records written before it was kept). It differs
-    /// from `commit` when the grid ran a binary built elsewhere or earlier.
+    /// from `commit` when a binary built elsewhere or earlier ran.
     #[serde(default)]
     pub build_commit: Option<String>,
     pub iob_version: String,
@@ -38,29 +48,51 @@ pub struct ExperimentRecord {
     pub resumed_at: Vec<String>,
 }
 
+impl Provenance {
+    /// A record of a first start now, from the checkout's `(commit, dirty)`
+    /// ([`git_provenance`]) and this binary's build.
+    pub fn started(checkout: &(Option<String>, Option<bool>)) -> Self {
+        Self {
+            commit: checkout.0.clone(),
+            dirty: checkout.1,
+            build_commit: BUILD_COMMIT.map(str::to_owned),
+            iob_version: env!("CARGO_PKG_VERSION").to_owned(),
+            started_at: rfc3339_utc(SystemTime::now()),
+            resumed_at: Vec::new(),
+        }
+    }
+}
+
 pub(super) fn new_record(
     suite: &Suite,
     run: &PlannedRun,
-    commit: &Option<String>,
-    dirty: Option<bool>,
-    now: String,
+    checkout: &(Option<String>, Option<bool>),
 ) -> ExperimentRecord {
     ExperimentRecord {
         suite: suite.name.clone(),
         method: run.method.clone(),
         target: run.target.clone(),
         seed: run.seed,
-        commit: commit.clone(),
-        dirty,
-        build_commit: BUILD_COMMIT.map(str::to_owned),
-        iob_version: env!("CARGO_PKG_VERSION").to_owned(),
-        started_at: now,
-        resumed_at: Vec::new(),
+        provenance: Provenance::started(checkout),
+    }
+}
+
+/// Says on stderr when this binary was built from another commit than the checkout's
+/// HEAD: legitimate (a binary kept aside while the checkout moves on), but `commit` must
+/// not pass for the code that ran, so the records keep both.
+pub fn warn_if_built_elsewhere(checkout: &(Option<String>, Option<bool>), records: &str) {
+    if let (Some(checkout), Some(built)) = (&checkout.0, BUILD_COMMIT)
+        && checkout != built
+    {
+        eprintln!(
+            "warning: this binary was built from commit {built}, the checkout is at {checkout}; \
+             each run's {records} records both (`build_commit`, `commit`)"
+        );
     }
 }
 
 /// The commit and dirtiness of the git checkout in the current directory, if it is one.
-pub(super) fn git_provenance() -> (Option<String>, Option<bool>) {
+pub fn git_provenance() -> (Option<String>, Option<bool>) {
     let git = |args: &[&str]| {
         Command::new("git")
             .args(args)

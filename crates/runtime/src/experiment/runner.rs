@@ -14,7 +14,8 @@ use super::plan::{
     Action, GridFilter, PlannedRun, RUNNING_FILE, RunState, decide, missing_sources, plan,
 };
 use super::record::{
-    BUILD_COMMIT, EXPERIMENT_FILE, ExperimentRecord, git_provenance, new_record, rfc3339_utc,
+    EXPERIMENT_FILE, ExperimentRecord, git_provenance, new_record, rfc3339_utc,
+    warn_if_built_elsewhere,
 };
 use super::status::{count_states, plan_table};
 use super::suite::Suite;
@@ -87,17 +88,8 @@ pub fn run_experiment(suite: &Suite, options: &ExperimentOptions) -> Result<Expe
             signals.fetch_add(1, Ordering::SeqCst);
         });
     }
-    let (commit, dirty) = git_provenance();
-    if let (Some(checkout), Some(built)) = (&commit, BUILD_COMMIT)
-        && checkout != built
-    {
-        // Legitimate (a binary kept aside while the checkout moves on), but the record
-        // must not let `commit` pass for the code that ran: it keeps both.
-        eprintln!(
-            "warning: this binary was built from commit {built}, the checkout is at {checkout}; \
-             each run's experiment.json records both (`build_commit`, `commit`)"
-        );
-    }
+    let checkout = git_provenance();
+    warn_if_built_elsewhere(&checkout, EXPERIMENT_FILE);
     let held_elsewhere = plans
         .iter()
         .filter(|(_, state, _)| matches!(state, RunState::Running { .. }))
@@ -142,7 +134,7 @@ pub fn run_experiment(suite: &Suite, options: &ExperimentOptions) -> Result<Expe
             let Some((run, planned)) = queue.pop_front() else {
                 break;
             };
-            match begin_run(suite, &run, planned, options, &commit, dirty) {
+            match begin_run(suite, &run, planned, options, &checkout) {
                 Ok(Some((child, action, lock))) => {
                     if action == Action::Resume {
                         report.resumed += 1;
@@ -202,8 +194,7 @@ fn begin_run(
     run: &PlannedRun,
     planned: Action,
     options: &ExperimentOptions,
-    commit: &Option<String>,
-    dirty: Option<bool>,
+    checkout: &(Option<String>, Option<bool>),
 ) -> Result<Option<(Child, Action, fs::File)>> {
     let Some(lock) = claim(&run.dir)? else {
         println!("skipped {}: another grid is running it", run.dir.display());
@@ -221,7 +212,7 @@ fn begin_run(
             planned.describe()
         );
     }
-    let child = start_run(suite, run, action, &options.exe, commit, dirty)?;
+    let child = start_run(suite, run, action, &options.exe, checkout)?;
     Ok(Some((child, action, lock)))
 }
 
@@ -261,8 +252,7 @@ fn start_run(
     run: &PlannedRun,
     action: Action,
     exe: &Path,
-    commit: &Option<String>,
-    dirty: Option<bool>,
+    checkout: &(Option<String>, Option<bool>),
 ) -> Result<Child> {
     let now = rfc3339_utc(SystemTime::now());
     let record_path = run.dir.join(EXPERIMENT_FILE);
@@ -272,8 +262,8 @@ fn start_run(
         let mut record = fs::read_to_string(&record_path)
             .ok()
             .and_then(|t| serde_json::from_str::<ExperimentRecord>(&t).ok())
-            .unwrap_or_else(|| new_record(suite, run, commit, dirty, now.clone()));
-        record.resumed_at.push(now);
+            .unwrap_or_else(|| new_record(suite, run, checkout));
+        record.provenance.resumed_at.push(now);
         write_atomic(&record_path, &serde_json::to_vec_pretty(&record)?)?;
         command.arg("--resume").arg(&run.dir);
     } else {
@@ -297,7 +287,7 @@ fn start_run(
         // The child reads this and RunDir::create writes the same text back.
         let config_path = run.dir.join("config.toml");
         write_atomic(&config_path, run.config.to_toml().as_bytes())?;
-        let record = new_record(suite, run, commit, dirty, now);
+        let record = new_record(suite, run, checkout);
         write_atomic(&record_path, &serde_json::to_vec_pretty(&record)?)?;
         command
             .arg("--config")
