@@ -29,11 +29,10 @@ mod suite;
 
 use std::fs;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
 use std::sync::Arc;
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
-use std::time::{Duration, SystemTime, UNIX_EPOCH};
+use std::time::{Duration, SystemTime};
 
 use anyhow::{Context, Result, bail, ensure};
 use iob_agent::{Agent, EvalActor, evaluate};
@@ -47,8 +46,8 @@ pub use suite::ContinualSuite;
 use crate::envs::make_env;
 use crate::evaluator::eval_seed;
 use crate::experiment::{
-    Provenance, RUNNING_FILE, RunState, claim, config_difference, git_provenance, rfc3339_utc,
-    run_state, warn_if_built_elsewhere,
+    Checkout, Provenance, RUNNING_FILE, RunState, claim, config_difference, rfc3339_utc, run_state,
+    set_aside, spawn_train, train_command, train_log,
 };
 use crate::run_dir::write_atomic;
 use crate::run_end::LATEST;
@@ -157,8 +156,8 @@ pub fn run_continual(
             signals.fetch_add(1, Ordering::SeqCst);
         });
     }
-    let checkout = git_provenance();
-    warn_if_built_elsewhere(&checkout, PROVENANCE_FILE);
+    let checkout = Checkout::current();
+    checkout.warn_if_built_elsewhere(PROVENANCE_FILE);
     let report = Mutex::new(ContinualReport::default());
     let run = Runner {
         suite,
@@ -260,8 +259,8 @@ struct Runner<'a> {
     options: &'a ContinualOptions,
     signals: &'a AtomicUsize,
     report: &'a Mutex<ContinualReport>,
-    /// The checkout's `(commit, dirty)` where the suite was started.
-    checkout: &'a (Option<String>, Option<bool>),
+    /// The checkout the suite was started from.
+    checkout: &'a Checkout,
 }
 
 impl Runner<'_> {
@@ -388,11 +387,8 @@ impl Runner<'_> {
         resume: bool,
         mut record: ContinualRecord,
     ) -> Result<bool> {
-        let exe = &self.options.exe;
         let record_path = dir.join(PROVENANCE_FILE);
-        let mut command = Command::new(exe);
-        command.arg("train");
-        if resume {
+        let command = if resume {
             // A folder from before provenance was kept starts its record at this resume.
             if let Some(stored) = fs::read_to_string(&record_path)
                 .ok()
@@ -404,31 +400,12 @@ impl Runner<'_> {
                 .provenance
                 .resumed_at
                 .push(rfc3339_utc(SystemTime::now()));
-            command.arg("--resume").arg(dir);
+            train_command(&self.options.exe, dir, None)?
         } else {
-            fs::create_dir_all(dir.join("logs"))
-                .with_context(|| format!("cannot create run folder {}", dir.display()))?;
-            let config_path = dir.join("config.toml");
-            write_atomic(&config_path, config.to_toml().as_bytes())?;
-            command
-                .arg("--config")
-                .arg(&config_path)
-                .arg("--out")
-                .arg(dir);
-        }
+            train_command(&self.options.exe, dir, Some(config))?
+        };
         write_atomic(&record_path, &serde_json::to_vec_pretty(&record)?)?;
-        command.arg("--no-progress");
-        fs::create_dir_all(dir.join("logs"))
-            .with_context(|| format!("cannot create {}", dir.join("logs").display()))?;
-        let (out, err) = crate::launch::log_file(&dir.join("logs").join("train.log"))?;
-        let mut child: Child = command
-            .stdin(Stdio::null())
-            .stdout(out)
-            .stderr(err)
-            .spawn()
-            .with_context(|| format!("cannot start {}", exe.display()))?;
-        // What `iob continual status` reads to say the task is training now.
-        write_atomic(&dir.join(RUNNING_FILE), child.id().to_string().as_bytes())?;
+        let mut child = spawn_train(command, dir)?;
         println!(
             "{} {} ({}, {} steps)",
             if resume { "resumed" } else { "started" },
@@ -452,27 +429,10 @@ impl Runner<'_> {
             status.success(),
             "{} failed ({status}); log: {}",
             dir.display(),
-            dir.join("logs").join("train.log").display()
+            train_log(dir).display()
         );
         Ok(!terminated)
     }
-}
-
-/// Moves a run folder that died before its first checkpoint aside.
-fn set_aside(dir: &Path) -> Result<()> {
-    let stamp = SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map_or(0, |d| d.as_secs());
-    let mut aside = dir.as_os_str().to_owned();
-    aside.push(format!(".failed-{stamp}"));
-    fs::rename(dir, &aside)
-        .with_context(|| format!("cannot move the crashed run {} aside", dir.display()))?;
-    eprintln!(
-        "{} died before its first checkpoint; moved it to {}",
-        dir.display(),
-        PathBuf::from(&aside).display()
-    );
-    Ok(())
 }
 
 /// Evaluates every task of the sequence with the final networks of task `after` (task

@@ -9,15 +9,14 @@ mod record;
 mod runner;
 mod status;
 mod suite;
+mod train_child;
 
 pub(crate) use plan::RUNNING_FILE;
 pub use plan::{GridFilter, PlannedRun, RunState, config_difference, run_state};
-pub use record::{
-    EXPERIMENT_FILE, ExperimentRecord, Provenance, git_provenance, rfc3339_utc,
-    warn_if_built_elsewhere,
-};
+pub use record::{Checkout, EXPERIMENT_FILE, ExperimentRecord, Provenance, rfc3339_utc};
 pub(crate) use runner::claim;
 pub use runner::{ExperimentOptions, ExperimentReport, run_experiment};
 pub(crate) use status::aligned_table;
 pub use status::status_table;
 pub use suite::{Method, Suite, deep_merge, read_base_config, run_name};
+pub(crate) use train_child::{set_aside, spawn_train, train_command, train_log};

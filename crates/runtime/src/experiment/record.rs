@@ -48,13 +48,56 @@ pub struct Provenance {
     pub resumed_at: Vec<String>,
 }
 
+/// The git checkout a grid or continual suite was started from ([`Checkout::current`]).
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct Checkout {
+    /// `git rev-parse HEAD`; `None` outside a checkout.
+    pub commit: Option<String>,
+    /// Whether it had uncommitted changes; `None` outside a checkout.
+    pub dirty: Option<bool>,
+}
+
+impl Checkout {
+    /// The commit and dirtiness of the git checkout in the current directory, if it is one.
+    pub fn current() -> Self {
+        let git = |args: &[&str]| {
+            Command::new("git")
+                .args(args)
+                .stderr(Stdio::null())
+                .output()
+                .ok()
+                .filter(|o| o.status.success())
+                .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_owned())
+        };
+        let commit = git(&["rev-parse", "HEAD"]);
+        let dirty = commit
+            .as_ref()
+            .and_then(|_| git(&["status", "--porcelain"]))
+            .map(|s| !s.is_empty());
+        Self { commit, dirty }
+    }
+
+    /// Says on stderr when this binary was built from another commit than the checkout's
+    /// HEAD: legitimate (a binary kept aside while the checkout moves on), but `commit` must
+    /// not pass for the code that ran, so the records (named by `records`) keep both.
+    pub fn warn_if_built_elsewhere(&self, records: &str) {
+        if let (Some(checkout), Some(built)) = (&self.commit, BUILD_COMMIT)
+            && checkout != built
+        {
+            eprintln!(
+                "warning: this binary was built from commit {built}, the checkout is at \
+                 {checkout}; each run's {records} records both (`build_commit`, `commit`)"
+            );
+        }
+    }
+}
+
 impl Provenance {
-    /// A record of a first start now, from the checkout's `(commit, dirty)`
-    /// ([`git_provenance`]) and this binary's build.
-    pub fn started(checkout: &(Option<String>, Option<bool>)) -> Self {
+    /// A record of a first start now, from the checkout and this binary's build.
+    pub fn started(checkout: &Checkout) -> Self {
         Self {
-            commit: checkout.0.clone(),
-            dirty: checkout.1,
+            commit: checkout.commit.clone(),
+            dirty: checkout.dirty,
             build_commit: BUILD_COMMIT.map(str::to_owned),
             iob_version: env!("CARGO_PKG_VERSION").to_owned(),
             started_at: rfc3339_utc(SystemTime::now()),
@@ -63,11 +106,7 @@ impl Provenance {
     }
 }
 
-pub(super) fn new_record(
-    suite: &Suite,
-    run: &PlannedRun,
-    checkout: &(Option<String>, Option<bool>),
-) -> ExperimentRecord {
+pub(super) fn new_record(suite: &Suite, run: &PlannedRun, checkout: &Checkout) -> ExperimentRecord {
     ExperimentRecord {
         suite: suite.name.clone(),
         method: run.method.clone(),
@@ -75,39 +114,6 @@ pub(super) fn new_record(
         seed: run.seed,
         provenance: Provenance::started(checkout),
     }
-}
-
-/// Says on stderr when this binary was built from another commit than the checkout's
-/// HEAD: legitimate (a binary kept aside while the checkout moves on), but `commit` must
-/// not pass for the code that ran, so the records keep both.
-pub fn warn_if_built_elsewhere(checkout: &(Option<String>, Option<bool>), records: &str) {
-    if let (Some(checkout), Some(built)) = (&checkout.0, BUILD_COMMIT)
-        && checkout != built
-    {
-        eprintln!(
-            "warning: this binary was built from commit {built}, the checkout is at {checkout}; \
-             each run's {records} records both (`build_commit`, `commit`)"
-        );
-    }
-}
-
-/// The commit and dirtiness of the git checkout in the current directory, if it is one.
-pub fn git_provenance() -> (Option<String>, Option<bool>) {
-    let git = |args: &[&str]| {
-        Command::new("git")
-            .args(args)
-            .stderr(Stdio::null())
-            .output()
-            .ok()
-            .filter(|o| o.status.success())
-            .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_owned())
-    };
-    let commit = git(&["rev-parse", "HEAD"]);
-    let dirty = commit
-        .as_ref()
-        .and_then(|_| git(&["status", "--porcelain"]))
-        .map(|s| !s.is_empty());
-    (commit, dirty)
 }
 
 /// `time` as RFC 3339 in UTC, to the second (e.g. `2026-12-15T20:23:00Z`).

@@ -3,22 +3,20 @@
 use std::collections::VecDeque;
 use std::fs;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::Child;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicUsize, Ordering};
-use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use std::time::{Duration, Instant, SystemTime};
 
 use anyhow::{Context, Result, ensure};
 
 use super::plan::{
     Action, GridFilter, PlannedRun, RUNNING_FILE, RunState, decide, missing_sources, plan,
 };
-use super::record::{
-    EXPERIMENT_FILE, ExperimentRecord, git_provenance, new_record, rfc3339_utc,
-    warn_if_built_elsewhere,
-};
+use super::record::{Checkout, EXPERIMENT_FILE, ExperimentRecord, new_record, rfc3339_utc};
 use super::status::{count_states, plan_table};
 use super::suite::Suite;
+use super::train_child::{set_aside, spawn_train, train_command, train_log};
 use crate::run_dir::write_atomic;
 
 /// How `iob experiment run` runs its grid.
@@ -88,8 +86,8 @@ pub fn run_experiment(suite: &Suite, options: &ExperimentOptions) -> Result<Expe
             signals.fetch_add(1, Ordering::SeqCst);
         });
     }
-    let checkout = git_provenance();
-    warn_if_built_elsewhere(&checkout, EXPERIMENT_FILE);
+    let checkout = Checkout::current();
+    checkout.warn_if_built_elsewhere(EXPERIMENT_FILE);
     let held_elsewhere = plans
         .iter()
         .filter(|(_, state, _)| matches!(state, RunState::Running { .. }))
@@ -194,7 +192,7 @@ fn begin_run(
     run: &PlannedRun,
     planned: Action,
     options: &ExperimentOptions,
-    checkout: &(Option<String>, Option<bool>),
+    checkout: &Checkout,
 ) -> Result<Option<(Child, Action, fs::File)>> {
     let Some(lock) = claim(&run.dir)? else {
         println!("skipped {}: another grid is running it", run.dir.display());
@@ -242,73 +240,34 @@ pub(crate) fn claim(run_dir: &Path) -> Result<Option<fs::File>> {
     }
 }
 
-fn train_log(dir: &Path) -> PathBuf {
-    dir.join("logs").join("train.log")
-}
-
 /// Prepares a run's folder and starts its `train` child.
 fn start_run(
     suite: &Suite,
     run: &PlannedRun,
     action: Action,
     exe: &Path,
-    checkout: &(Option<String>, Option<bool>),
+    checkout: &Checkout,
 ) -> Result<Child> {
-    let now = rfc3339_utc(SystemTime::now());
     let record_path = run.dir.join(EXPERIMENT_FILE);
-    let mut command = Command::new(exe);
-    command.arg("train");
-    if action == Action::Resume {
+    let (command, record) = if action == Action::Resume {
         let mut record = fs::read_to_string(&record_path)
             .ok()
             .and_then(|t| serde_json::from_str::<ExperimentRecord>(&t).ok())
             .unwrap_or_else(|| new_record(suite, run, checkout));
-        record.provenance.resumed_at.push(now);
-        write_atomic(&record_path, &serde_json::to_vec_pretty(&record)?)?;
-        command.arg("--resume").arg(&run.dir);
+        record
+            .provenance
+            .resumed_at
+            .push(rfc3339_utc(SystemTime::now()));
+        (train_command(exe, &run.dir, None)?, record)
     } else {
         if action == Action::Restart {
-            let stamp = SystemTime::now()
-                .duration_since(UNIX_EPOCH)
-                .map_or(0, |d| d.as_secs());
-            let mut aside = run.dir.clone().into_os_string();
-            aside.push(format!(".failed-{stamp}"));
-            fs::rename(&run.dir, &aside).with_context(|| {
-                format!("cannot move the crashed run {} aside", run.dir.display())
-            })?;
-            eprintln!(
-                "{} died before its first checkpoint; moved it to {} and starting afresh",
-                run.dir.display(),
-                PathBuf::from(&aside).display()
-            );
+            set_aside(&run.dir)?;
         }
-        fs::create_dir_all(run.dir.join("logs"))
-            .with_context(|| format!("cannot create run folder {}", run.dir.display()))?;
-        // The child reads this and RunDir::create writes the same text back.
-        let config_path = run.dir.join("config.toml");
-        write_atomic(&config_path, run.config.to_toml().as_bytes())?;
-        let record = new_record(suite, run, checkout);
-        write_atomic(&record_path, &serde_json::to_vec_pretty(&record)?)?;
-        command
-            .arg("--config")
-            .arg(&config_path)
-            .arg("--out")
-            .arg(&run.dir);
-    }
-    command.arg("--no-progress");
-    fs::create_dir_all(run.dir.join("logs"))
-        .with_context(|| format!("cannot create {}", run.dir.join("logs").display()))?;
-    let (out, err) = crate::launch::log_file(&train_log(&run.dir))?;
-    let child = command
-        .stdin(Stdio::null())
-        .stdout(out)
-        .stderr(err)
-        .spawn()
-        .with_context(|| format!("cannot start {}", exe.display()))?;
-    write_atomic(
-        &run.dir.join(RUNNING_FILE),
-        child.id().to_string().as_bytes(),
-    )?;
+        let command = train_command(exe, &run.dir, Some(&run.config))?;
+        (command, new_record(suite, run, checkout))
+    };
+    write_atomic(&record_path, &serde_json::to_vec_pretty(&record)?)?;
+    let child = spawn_train(command, &run.dir)?;
     let verb = if action == Action::Resume {
         "resumed"
     } else {
