@@ -22,7 +22,8 @@ pub struct Selection {
     /// Continual suite file, e.g. configs/continual/cpu-mini.toml.
     #[arg(long, value_name = "FILE")]
     pub suite: PathBuf,
-    /// Only this method's chains (repeatable; e.g. packnet-iob).
+    /// Only this method's chains (repeatable; e.g. packnet-iob). The suite's single-task
+    /// references still run (every method's FT is measured against them).
     #[arg(long = "method", value_name = "M")]
     pub methods: Vec<String>,
     /// Only this seed's chains and references (repeatable).
