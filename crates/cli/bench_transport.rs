@@ -16,8 +16,8 @@ use iob_runtime::pipeline_bench::{PipelineBenchOptions, PipelineReport, bench_pi
 use iob_transport::Shape;
 use iob_transport::bench::{BenchConfig, BenchReport, BenchTransport, bench_transport};
 
-/// The pipeline's default config: the quickstart's task, sources and networks.
-const QUICKSTART: &str = include_str!("../../configs/quickstart.toml");
+/// The pipeline's default config (push-wall-v3, scripted sources, 2x256 networks).
+const BENCH_CONFIG: &str = include_str!("../../configs/bench-transport.toml");
 
 #[derive(Args, Debug, Clone)]
 pub struct TransportBenchArgs {
@@ -48,7 +48,7 @@ pub struct TransportBenchArgs {
     /// Source policies whose Gaussians ride along with each transition.
     #[arg(long, default_value_t = 4)]
     pub num_sources: usize,
-    /// Run config of the pipeline's learner and actors (default: configs/quickstart.toml,
+    /// Run config of the pipeline's learner and actors (default: configs/bench-transport.toml,
     /// built in).
     #[arg(long, value_name = "FILE")]
     pub config: Option<PathBuf>,
@@ -179,7 +179,10 @@ fn print_pipeline(out: &mut impl Write, p: &PipelineReport) -> Result<()> {
 fn run_pipeline(args: &TransportBenchArgs) -> Result<PipelineReport> {
     let mut config = match &args.config {
         Some(path) => RunConfig::load(path)?,
-        None => RunConfig::parse(QUICKSTART, Path::new("configs/quickstart.toml (built in)"))?,
+        None => RunConfig::parse(
+            BENCH_CONFIG,
+            Path::new("configs/bench-transport.toml (built in)"),
+        )?,
     };
     if let Some(task) = &args.task {
         config.env.task.clone_from(task);

@@ -494,7 +494,7 @@ mod tests {
     fn arms_act_alike_and_never_end_by_themselves() {
         let base = RunConfig::load(concat!(
             env!("CARGO_MANIFEST_DIR"),
-            "/../../configs/quickstart.toml"
+            "/../../configs/bench-transport.toml"
         ))
         .unwrap();
         for arm in [Arm::Baseline, Arm::Iceoryx2, Arm::Grpc] {
