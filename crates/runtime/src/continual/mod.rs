@@ -32,7 +32,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
-use std::time::{Duration, SystemTime};
+use std::time::Duration;
 
 use anyhow::{Context, Result, bail, ensure};
 use iob_agent::{Agent, EvalActor, evaluate};
@@ -46,8 +46,8 @@ pub use suite::ContinualSuite;
 use crate::envs::make_env;
 use crate::evaluator::eval_seed;
 use crate::experiment::{
-    Checkout, Provenance, RUNNING_FILE, RunState, claim, config_difference, rfc3339_utc, run_state,
-    set_aside, spawn_train, train_command, train_log,
+    Checkout, Provenance, RUNNING_FILE, RunRecord, RunState, claim, config_difference,
+    resumed_record, run_state, set_aside, spawn_train, train_command, train_log,
 };
 use crate::run_dir::write_atomic;
 use crate::run_end::LATEST;
@@ -73,6 +73,12 @@ pub struct ContinualRecord {
     /// `commit`, `dirty`, `build_commit`, ..., inline.
     #[serde(flatten)]
     pub provenance: Provenance,
+}
+
+impl RunRecord for ContinualRecord {
+    fn provenance_mut(&mut self) -> &mut Provenance {
+        &mut self.provenance
+    }
 }
 
 /// How `iob continual run` runs a suite.
@@ -389,17 +395,7 @@ impl Runner<'_> {
     ) -> Result<bool> {
         let record_path = dir.join(PROVENANCE_FILE);
         let command = if resume {
-            // A folder from before provenance was kept starts its record at this resume.
-            if let Some(stored) = fs::read_to_string(&record_path)
-                .ok()
-                .and_then(|t| serde_json::from_str::<ContinualRecord>(&t).ok())
-            {
-                record = stored;
-            }
-            record
-                .provenance
-                .resumed_at
-                .push(rfc3339_utc(SystemTime::now()));
+            record = resumed_record(&record_path, || record);
             train_command(&self.options.exe, dir, None)?
         } else {
             train_command(&self.options.exe, dir, Some(config))?

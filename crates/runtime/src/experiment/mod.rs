@@ -13,7 +13,9 @@ mod train_child;
 
 pub(crate) use plan::RUNNING_FILE;
 pub use plan::{GridFilter, PlannedRun, RunState, config_difference, run_state};
-pub use record::{Checkout, EXPERIMENT_FILE, ExperimentRecord, Provenance, rfc3339_utc};
+pub use record::{
+    Checkout, EXPERIMENT_FILE, ExperimentRecord, Provenance, RunRecord, resumed_record, rfc3339_utc,
+};
 pub(crate) use runner::claim;
 pub use runner::{ExperimentOptions, ExperimentReport, run_experiment};
 pub(crate) use status::aligned_table;

@@ -1,8 +1,11 @@
 //! A run's provenance, `experiment.json`: which grid cell it is, what code ran it, and when.
 
+use std::fs;
+use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{SystemTime, UNIX_EPOCH};
 
+use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 
 use super::plan::PlannedRun;
@@ -49,7 +52,7 @@ pub struct Provenance {
 }
 
 /// The git checkout a grid or continual suite was started from ([`Checkout::current`]).
-#[derive(Debug, Clone, Default, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Checkout {
     /// `git rev-parse HEAD`; `None` outside a checkout.
     pub commit: Option<String>,
@@ -106,6 +109,33 @@ impl Provenance {
     }
 }
 
+/// A run folder's record that carries a [`Provenance`]: a grid's `experiment.json`, a
+/// continual suite's `provenance.json`.
+pub trait RunRecord: DeserializeOwned {
+    fn provenance_mut(&mut self) -> &mut Provenance;
+}
+
+impl RunRecord for ExperimentRecord {
+    fn provenance_mut(&mut self) -> &mut Provenance {
+        &mut self.provenance
+    }
+}
+
+/// The record of a run being resumed now: the one stored at `path` (or `fresh`, for a
+/// folder from before records were kept, which starts its record at this resume), with
+/// this resume's time added.
+pub fn resumed_record<R: RunRecord>(path: &Path, fresh: impl FnOnce() -> R) -> R {
+    let mut record = fs::read_to_string(path)
+        .ok()
+        .and_then(|t| serde_json::from_str::<R>(&t).ok())
+        .unwrap_or_else(fresh);
+    record
+        .provenance_mut()
+        .resumed_at
+        .push(rfc3339_utc(SystemTime::now()));
+    record
+}
+
 pub(super) fn new_record(suite: &Suite, run: &PlannedRun, checkout: &Checkout) -> ExperimentRecord {
     ExperimentRecord {
         suite: suite.name.clone(),
@@ -150,5 +180,41 @@ mod tests {
         assert_eq!(at(0), "1970-01-01T00:00:00Z");
         assert_eq!(at(951_782_400), "2000-02-29T00:00:00Z");
         assert_eq!(at(1_798_761_599), "2026-12-31T23:59:59Z");
+    }
+
+    fn record(seed: u64) -> ExperimentRecord {
+        let checkout = Checkout {
+            commit: Some("abc".into()),
+            dirty: Some(false),
+        };
+        ExperimentRecord {
+            suite: "s".into(),
+            method: "sac".into(),
+            target: "reach-v3".into(),
+            seed,
+            provenance: Provenance::started(&checkout),
+        }
+    }
+
+    #[test]
+    fn a_resume_keeps_the_stored_record_and_adds_its_time() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join(EXPERIMENT_FILE);
+        let mut stored = record(1);
+        stored.provenance.started_at = "2026-01-01T00:00:00Z".into();
+        stored.provenance.resumed_at = vec!["2026-01-02T00:00:00Z".into()];
+        fs::write(&path, serde_json::to_vec(&stored).unwrap()).unwrap();
+
+        let resumed = resumed_record(&path, || record(2));
+        assert_eq!(resumed.seed, 1, "the stored record, not the fresh one");
+        assert_eq!(resumed.provenance.started_at, "2026-01-01T00:00:00Z");
+        assert_eq!(resumed.provenance.resumed_at.len(), 2);
+        assert_eq!(resumed.provenance.resumed_at[0], "2026-01-02T00:00:00Z");
+
+        // A folder with no (or an unreadable) record starts its record at this resume.
+        fs::write(&path, b"not json").unwrap();
+        let fresh = resumed_record(&path, || record(2));
+        assert_eq!(fresh.seed, 2);
+        assert_eq!(fresh.provenance.resumed_at.len(), 1);
     }
 }

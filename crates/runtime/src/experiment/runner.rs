@@ -6,14 +6,14 @@ use std::path::{Path, PathBuf};
 use std::process::Child;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicUsize, Ordering};
-use std::time::{Duration, Instant, SystemTime};
+use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, ensure};
 
 use super::plan::{
     Action, GridFilter, PlannedRun, RUNNING_FILE, RunState, decide, missing_sources, plan,
 };
-use super::record::{Checkout, EXPERIMENT_FILE, ExperimentRecord, new_record, rfc3339_utc};
+use super::record::{Checkout, EXPERIMENT_FILE, new_record, resumed_record};
 use super::status::{count_states, plan_table};
 use super::suite::Suite;
 use super::train_child::{set_aside, spawn_train, train_command, train_log};
@@ -250,14 +250,7 @@ fn start_run(
 ) -> Result<Child> {
     let record_path = run.dir.join(EXPERIMENT_FILE);
     let (command, record) = if action == Action::Resume {
-        let mut record = fs::read_to_string(&record_path)
-            .ok()
-            .and_then(|t| serde_json::from_str::<ExperimentRecord>(&t).ok())
-            .unwrap_or_else(|| new_record(suite, run, checkout));
-        record
-            .provenance
-            .resumed_at
-            .push(rfc3339_utc(SystemTime::now()));
+        let record = resumed_record(&record_path, || new_record(suite, run, checkout));
         (train_command(exe, &run.dir, None)?, record)
     } else {
         if action == Action::Restart {
