@@ -364,6 +364,19 @@ impl Runner<'_> {
                 dir.join("config.toml").display()
             );
         }
+        let missing = suite::missing_inputs(config);
+        if !missing.is_empty() {
+            let chain = dir.parent().unwrap_or(dir);
+            let list: Vec<String> = missing.iter().map(|p| p.display().to_string()).collect();
+            bail!(
+                "{} cannot start: it reads {} from the chain's earlier tasks, not there \
+                 (networks and checkpoints are never committed, so a chain that came with a \
+                 clone has its CSVs only); move {} away to train the chain from its first task",
+                dir.display(),
+                list.join(", "),
+                chain.display()
+            );
+        }
         if matches!(state, RunState::Crashed) {
             set_aside(dir)?;
         }

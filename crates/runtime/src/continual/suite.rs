@@ -6,7 +6,7 @@ use std::fs;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail, ensure};
-use iob_config::{ContinualMethod, RunConfig};
+use iob_config::{ContinualMethod, RunConfig, SourceConfig};
 use serde::Deserialize;
 
 use crate::experiment::{deep_merge, read_base_config};
@@ -373,6 +373,19 @@ impl ContinualSuite {
     }
 }
 
+/// The files a task run reads from its chain's earlier tasks (their exported policies as
+/// sources, the previous task's checkpoint to start from) that are not there. Networks and
+/// checkpoints are never committed, so a chain whose earlier tasks came with a clone holds
+/// their CSVs only and cannot go on from them.
+pub fn missing_inputs(config: &RunConfig) -> Vec<&Path> {
+    let sources = config.sources.iter().filter_map(|s| match s {
+        SourceConfig::Checkpoint { path } => Some(path.as_path()),
+        _ => None,
+    });
+    let inherit = config.continual.as_ref().and_then(|c| c.inherit.as_deref());
+    sources.chain(inherit).filter(|p| !p.is_file()).collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -468,5 +481,32 @@ mod tests {
         assert!(format!("{err:#}").contains("config.env.task"), "{err:#}");
         let err = suite(dir.path(), "[method_config.nope]\n").unwrap_err();
         assert!(format!("{err:#}").contains("method_config.nope"), "{err:#}");
+    }
+
+    #[test]
+    fn a_task_whose_earlier_networks_are_gone_names_each_missing_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let s = suite(dir.path(), "").unwrap();
+        let first = s.resolve(ContinualMethod::PacknetIob, 1, 0).unwrap();
+        assert!(
+            missing_inputs(&first).is_empty(),
+            "the first task reads nothing"
+        );
+        let third = s.resolve(ContinualMethod::PacknetIob, 1, 2).unwrap();
+        let task = |k| s.task_dir(ContinualMethod::PacknetIob, 1, k);
+        assert_eq!(
+            missing_inputs(&third),
+            vec![
+                task(0).join("actor.safetensors"),
+                task(1).join("actor.safetensors"),
+                task(1).join("checkpoints/latest.safetensors"),
+            ]
+        );
+        fs::create_dir_all(task(0)).unwrap();
+        fs::create_dir_all(task(1).join("checkpoints")).unwrap();
+        fs::write(task(0).join("actor.safetensors"), b"x").unwrap();
+        fs::write(task(1).join("actor.safetensors"), b"x").unwrap();
+        fs::write(task(1).join("checkpoints/latest.safetensors"), b"x").unwrap();
+        assert!(missing_inputs(&third).is_empty());
     }
 }
