@@ -214,3 +214,145 @@ fn sac_training_of_a_source_stops_at_the_target_and_exports_it() {
     let cpu = iob_agent::parse_device("cpu").unwrap();
     load_actor(&dir.path().join("zoo/point.safetensors"), 4, 2, cpu).unwrap();
 }
+
+#[test]
+fn the_probe_scores_every_candidate_where_each_acts_with_a_runs_critics() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("probe.toml");
+    std::fs::write(
+        &config,
+        r#"
+[run]
+name = "probe"
+total_env_steps = 1200
+eval_every = 600
+eval_episodes = 2
+checkpoint_every = 400
+threads = 1
+[env]
+task = "point-reach"
+[agent]
+algorithm = "iob"
+actor_hidden = [16, 16]
+critic_hidden = [16, 16]
+critics = 2
+batch_size = 32
+random_steps = 200
+guidance_start = 300
+replay_capacity = 5000
+[[sources]]
+kind = "scripted"
+task = "point-reach"
+sigma = 0.3
+[[sources]]
+kind = "random"
+"#,
+    )
+    .unwrap();
+    let run = dir.path().join("run");
+    let out = iob()
+        .args(["train", "--no-progress", "--config"])
+        .arg(&config)
+        .arg("--out")
+        .arg(&run)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let probe = |seed: &str| {
+        run_json(
+            iob()
+                .args([
+                    "sources",
+                    "probe",
+                    "--episodes",
+                    "2",
+                    "--seed",
+                    seed,
+                    "--json",
+                    "--run",
+                ])
+                .arg(&run),
+        )
+    };
+    let v = probe("3");
+    assert_eq!(
+        keys(&v),
+        [
+            "algorithm",
+            "alpha",
+            "candidates",
+            "env_step",
+            "rollouts",
+            "run_dir",
+            "task"
+        ]
+    );
+    assert_eq!(v["env_step"], 1200);
+    let candidates: Vec<&str> = v["candidates"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| c.as_str().unwrap())
+        .collect();
+    assert_eq!(candidates, ["point-reach", "random", "target"]);
+    let rollouts = v["rollouts"].as_array().unwrap();
+    assert_eq!(rollouts.len(), 3, "every candidate acts");
+    // The point task's script reaches its goal; the random source's deterministic action
+    // (tanh of a zero mean) stands still.
+    assert_eq!(rollouts[0]["success_rate"], 1.0, "{v}");
+    assert_eq!(rollouts[1]["success_rate"], 0.0, "{v}");
+    for r in rollouts {
+        let wins = r["wins"].as_object().unwrap();
+        let total: f64 = wins.values().map(|x| x.as_f64().unwrap()).sum();
+        assert!((total - 1.0).abs() < 1e-9, "shares of every state: {r}");
+        assert_eq!(r["advantage_over_target"]["target"], 0.0);
+        // A candidate that wins every state scores above the target policy on average.
+        for (name, share) in wins {
+            if share.as_f64().unwrap() == 1.0 && name != "target" {
+                assert!(
+                    r["advantage_over_target"][name].as_f64().unwrap() > 0.0,
+                    "{r}"
+                );
+            }
+        }
+    }
+    assert!(rollouts[0]["wins_until_success"].as_object().unwrap().len() == 3);
+    assert!(
+        rollouts[1]["wins_until_success"]
+            .as_object()
+            .unwrap()
+            .is_empty()
+    );
+    assert_eq!(probe("3"), v, "the same seed probes alike");
+
+    // A SAC run has no guidance to probe.
+    let sac = dir.path().join("sac.toml");
+    let text = std::fs::read_to_string(&config).unwrap();
+    let without_sources = &text[..text.find("[[sources]]").unwrap()];
+    std::fs::write(&sac, without_sources.replace("\"iob\"", "\"sac\"")).unwrap();
+    let sac_run = dir.path().join("sac-run");
+    let ok = iob()
+        .args(["train", "--no-progress", "--config"])
+        .arg(&sac)
+        .arg("--out")
+        .arg(&sac_run)
+        .output()
+        .unwrap();
+    assert!(
+        ok.status.success(),
+        "{}",
+        String::from_utf8_lossy(&ok.stderr)
+    );
+    let out = iob()
+        .args(["sources", "probe", "--run"])
+        .arg(&sac_run)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8(out.stderr).unwrap();
+    assert!(err.contains("only IOB and CUP runs"), "{err}");
+}

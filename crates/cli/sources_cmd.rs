@@ -1,5 +1,5 @@
 //! `iob sources ...`: make and measure source policies. Flag parsing only; the work is in
-//! `iob_runtime::sources_zoo`.
+//! `iob_runtime::sources_zoo` and `iob_runtime::guidance_probe`.
 
 use std::path::PathBuf;
 
@@ -7,6 +7,7 @@ use anyhow::{Context, Result};
 use clap::Subcommand;
 use iob_config::RunConfig;
 use iob_metaworld::policies::DEFAULT_ATANH_CLIP;
+use iob_runtime::guidance_probe::{self, ProbeRequest};
 use iob_runtime::sources_zoo::{
     DEFAULT_TRAIN_CONFIG, DistillRequest, TrainRequest, distill_source, eval_source, train_source,
 };
@@ -89,6 +90,25 @@ pub enum SourcesCommand {
         #[arg(long, default_value_t = 0)]
         seed: u64,
         /// Print one JSON object {task, source, episodes, success_rate, mean_return}.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Which policy eq. 6 picks where each candidate acts: loads an IOB or CUP run's latest
+    /// checkpoint, lets every source and the target policy act on the run's task, and
+    /// scores all candidates at every state visited with the run's critics.
+    Probe {
+        /// The run folder (config.toml and checkpoints/latest.safetensors).
+        #[arg(long, value_name = "DIR")]
+        run: PathBuf,
+        /// Episodes each candidate acts.
+        #[arg(long, default_value_t = 10)]
+        episodes: usize,
+        /// Seeds the episodes (every candidate sees the same goals) and eq. 6's samples.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Print one JSON object {run_dir, task, algorithm, env_step, alpha, candidates,
+        /// rollouts: [{policy, episodes, success_rate, mean_return, wins,
+        /// wins_until_success, advantage_over_target, q_over_target}]}.
         #[arg(long)]
         json: bool,
     },
@@ -197,6 +217,24 @@ pub fn run(cmd: SourcesCommand) -> Result<()> {
                     "{} on {}: {} episodes, success rate {:.3}, mean return {:.2}",
                     r.source, r.task, r.episodes, r.success_rate, r.mean_return
                 );
+            }
+        }
+        SourcesCommand::Probe {
+            run,
+            episodes,
+            seed,
+            json,
+        } => {
+            let probe = guidance_probe::probe(&ProbeRequest {
+                run_dir: run.clone(),
+                episodes,
+                seed,
+            })
+            .with_context(|| format!("probing the guidance of {} failed", run.display()))?;
+            if json {
+                println!("{}", serde_json::to_string(&probe)?);
+            } else {
+                print!("{}", guidance_probe::render(&probe));
             }
         }
     }

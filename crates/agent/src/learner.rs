@@ -153,6 +153,17 @@ pub struct Agent {
     phase_seconds: Option<PhaseSeconds>,
 }
 
+/// eq. 6 at chosen states ([`Agent::guidance_scores_at`]), `[C][B]` each, the target
+/// policy last.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GuidanceScores {
+    /// `mean_m [min_k Q_θk(s, a_m) − α log π(a_m|s)]`, the score the guidance maximises.
+    pub score: Vec<Vec<f64>>,
+    /// `mean_m min_k Q_θk(s, a_m)` with the same actions: the score without its entropy
+    /// term, so that `score − q` is what `−α log π` adds.
+    pub q: Vec<Vec<f64>>,
+}
+
 impl Agent {
     /// A fresh agent (Algorithm 2, lines 2-4) learning from transitions that cache the
     /// outputs of `sources` source policies (the policies themselves are the behaviour
@@ -1005,6 +1016,100 @@ impl Agent {
             count += diff.numel() as f64;
         }
         total / count
+    }
+
+    /// eq. 6's score of every candidate at each state of `obs`, `[C][B]` (the policies of
+    /// `sources` in order, the target policy last), with this agent's critics, α and
+    /// `agent.guidance_samples` actions per candidate drawn from a stream of `seed`: which
+    /// policy the guidance would pick at states the caller chose (`iob sources probe`).
+    /// The agent's own RNG streams are left as they are.
+    pub fn guidance_scores_at(
+        &self,
+        sources: &[Box<dyn SourcePolicy>],
+        obs: &[Vec<f64>],
+        seed: u64,
+    ) -> Result<GuidanceScores> {
+        if !self.cfg.algorithm.uses_guidance() {
+            return Err(AgentError::Invalid(format!(
+                "eq. 6 scores are IOB's and CUP's; this agent is {:?}",
+                self.cfg.algorithm
+            )));
+        }
+        if sources.len() != self.sources {
+            return Err(AgentError::Invalid(format!(
+                "the agent was trained with {} sources, {} given",
+                self.sources,
+                sources.len()
+            )));
+        }
+        let (b, d, a) = (obs.len(), self.obs_dim, self.act_dim);
+        if let Some(bad) = obs.iter().find(|o| o.len() != d) {
+            return Err(AgentError::Invalid(format!(
+                "observations must have {d} values each, got {}",
+                bad.len()
+            )));
+        }
+        if b == 0 {
+            let empty = vec![Vec::new(); self.sources + 1];
+            return Ok(GuidanceScores {
+                score: empty.clone(),
+                q: empty,
+            });
+        }
+        let flat: Vec<f32> = obs.iter().flatten().map(|&x| x as f32).collect();
+        let shape = [b as i64, a as i64];
+        let mut means = Vec::with_capacity(sources.len());
+        let mut log_stds = Vec::with_capacity(sources.len());
+        for source in sources {
+            let SourceOutput { mean, log_std } = source.gaussian(&flat, b)?;
+            means.push(Tensor::from_slice(&mean).view(shape));
+            log_stds.push(Tensor::from_slice(&log_std).view(shape));
+        }
+        let stack = |t: &[Tensor]| {
+            if t.is_empty() {
+                Tensor::zeros([0, b as i64, a as i64], (Kind::Float, self.device))
+            } else {
+                Tensor::stack(t, 0).to_device(self.device)
+            }
+        };
+        let (mean, log_std) = (stack(&means), stack(&log_stds));
+        let obs = Tensor::from_slice(&flat)
+            .view([b as i64, d as i64])
+            .to_device(self.device);
+        let (score, q) = tch::no_grad(|| {
+            let pi = self.actor.forward(&obs);
+            let candidates = guidance::candidate_set(&mean, &log_std, &pi);
+            let c = sources.len() as i64 + 1;
+            let m = self.cfg.guidance_samples as i64;
+            let mut rng = rng_for(seed, stream::UPDATE);
+            let noise = normal(&mut rng, &[c, m, b as i64, a as i64], self.device);
+            let with_alpha = |alpha| {
+                guidance::scores(
+                    &self.critics,
+                    &obs,
+                    &candidates,
+                    &noise,
+                    alpha,
+                    self.precision,
+                )
+            };
+            // The same actions with α = 0: the critics' part of each score alone.
+            (with_alpha(self.alpha()), with_alpha(0.0))
+        });
+        let rows = |t: &Tensor| -> Result<Vec<Vec<f64>>> {
+            (0..=sources.len())
+                .map(|i| {
+                    Ok(to_vec(&t.get(i as i64))?
+                        .into_iter()
+                        .map(f64::from)
+                        .collect())
+                })
+                .collect()
+        };
+        Ok(GuidanceScores {
+            score: rows(&score)?,
+            q: rows(&q)?,
+        })
     }
 
     pub(crate) fn update_rng(&self) -> &ChaCha8Rng {

@@ -91,7 +91,7 @@ pub use distill::{Demonstrations, DistillOptions, Distilled, distill, mean_log_l
 pub use error::{AgentError, Result};
 pub use evaluation::{DeterministicPolicy, EvalActor, EvalResult, evaluate};
 pub use guidance::Precision;
-pub use learner::{Agent, CriticTarget, UpdateMetrics};
+pub use learner::{Agent, CriticTarget, GuidanceScores, UpdateMetrics};
 pub use mamba::{Rollouts, SourceValues, ValueSample};
 pub use packnet::{PackNet, PackNetState, Phase, Released};
 pub use replay::{ReplayBuffer, Transition, TransitionRows};

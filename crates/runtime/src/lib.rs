@@ -18,6 +18,8 @@
 //!   checkpoint, exported actor, summary), the same for the trainer and the learner.
 //! * [`run_dir`]: a run's folder, its CSV metrics and their [`tensorboard`] mirror.
 //! * [`sources_zoo`]: source policies made for transfer (`iob sources`).
+//! * [`guidance_probe`]: which policy eq. 6 picks where each candidate acts
+//!   (`iob sources probe`).
 //! * [`pipeline_bench`]: what shipping transitions costs the actors (`iob bench transport`).
 
 pub mod actor;
@@ -25,6 +27,7 @@ pub mod continual;
 pub mod envs;
 pub mod evaluator;
 pub mod experiment;
+pub mod guidance_probe;
 pub mod launch;
 pub mod learner;
 pub mod metrics;

@@ -1,0 +1,330 @@
+//! Which policy eq. 6 would pick, at the states each candidate visits (`iob sources probe`).
+//!
+//! A run's guidance shares (`updates.csv`) say how often each source won, over replay's
+//! states. They cannot say whether the guidance picks a source *where that source does the
+//! task*. The probe loads a run's latest checkpoint (critics, α, target policy), lets each
+//! candidate of eq. 5 (every source and the target policy) act deterministically on the
+//! run's task for some episodes, and scores every candidate at every state visited, with
+//! the checkpoint's critics, as the guidance does in the update: so it shows, for example,
+//! whether a source that succeeds on the target wins the states of its own successful
+//! episodes.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+
+use anyhow::{Context, Result, bail};
+use iob_agent::{Agent, Behavior, DeterministicPolicy, SourcePolicy};
+use iob_env::Environment;
+use serde::{Deserialize, Serialize};
+
+use crate::envs::{make_run_env, make_sources};
+use crate::run_end::Resumable;
+
+/// The name of the target policy among the candidates (as in `updates.csv`).
+pub const TARGET: &str = "target";
+
+/// What `iob sources probe` was asked to do.
+#[derive(Debug, Clone)]
+pub struct ProbeRequest {
+    pub run_dir: PathBuf,
+    /// Episodes each candidate acts.
+    pub episodes: usize,
+    /// Seeds the episodes' goals (each candidate sees the same ones) and eq. 6's samples.
+    pub seed: u64,
+}
+
+/// `iob sources probe --json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Probe {
+    pub run_dir: PathBuf,
+    pub task: String,
+    pub algorithm: String,
+    /// The env step of the checkpoint probed.
+    pub env_step: u64,
+    pub alpha: f64,
+    /// The candidates, the sources first and the target policy last (eq. 5's order).
+    pub candidates: Vec<String>,
+    /// One entry per candidate acting.
+    pub rollouts: Vec<Rollout>,
+}
+
+/// The episodes one candidate acted, and what eq. 6 made of the states it visited.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Rollout {
+    /// The candidate that acted (`tanh` of its mean).
+    pub policy: String,
+    pub episodes: usize,
+    pub success_rate: f64,
+    pub mean_return: f64,
+    /// The share of the visited states at which each candidate has the largest score.
+    pub wins: BTreeMap<String, f64>,
+    /// The same over the states of the successful episodes, up to the first success
+    /// (empty when no episode succeeded): what the guidance says along a path that works.
+    pub wins_until_success: BTreeMap<String, f64>,
+    /// Mean over the visited states of each candidate's score minus the target policy's.
+    pub advantage_over_target: BTreeMap<String, f64>,
+    /// The same for the critics' part of the score alone (`min_k Q`, no `−α log π`): the
+    /// rest of the difference is the entropy term.
+    pub q_over_target: BTreeMap<String, f64>,
+}
+
+/// Runs the probe; fails, saying what is missing, on a folder that is not an IOB or CUP
+/// run with a checkpoint.
+pub fn probe(req: &ProbeRequest) -> Result<Probe> {
+    if req.episodes == 0 {
+        bail!("--episodes must be at least 1");
+    }
+    let Resumable {
+        config, checkpoint, ..
+    } = Resumable::open(&req.run_dir)?;
+    if !config.agent.algorithm.uses_guidance() {
+        bail!(
+            "{} is a {:?} run: only IOB and CUP runs pick a guidance policy (eq. 6)",
+            req.run_dir.display(),
+            config.agent.algorithm
+        );
+    }
+    iob_agent::set_threads(config.run.threads);
+    let mut env = make_run_env(&config)?;
+    let (obs_dim, act_dim) = (env.obs_dim(), env.action_dim());
+    let (cfg, seed) = (&config.agent, config.run.seed);
+    let mut behavior = Behavior::new(
+        cfg,
+        obs_dim,
+        act_dim,
+        make_sources(&config, obs_dim, act_dim)?,
+        seed,
+    )
+    .context("cannot build the behaviour policy")?;
+    let device = iob_agent::parse_device(&config.run.device)?;
+    let mut agent = Agent::new(cfg, obs_dim, act_dim, behavior.source_count(), device, seed)
+        .context("cannot build the agent")?;
+    let mut replay = agent.new_replay();
+    agent
+        .load_checkpoint(&checkpoint, &mut replay, &mut behavior)
+        .with_context(|| format!("cannot load {}", checkpoint.display()))?;
+    let env_step = iob_agent::read_manifest(&checkpoint)?
+        .state
+        .map_or(0, |state| state.env_steps);
+    let sources = make_sources(&config, obs_dim, act_dim)?;
+    let mut candidates: Vec<String> = sources.iter().map(|s| s.name().to_owned()).collect();
+    candidates.push(TARGET.to_owned());
+
+    let mut rollouts = Vec::with_capacity(candidates.len());
+    for actor in 0..candidates.len() {
+        env.seed(req.seed);
+        let mut acted = Acted::default();
+        for _ in 0..req.episodes {
+            agent.start_episode();
+            let episode = run_episode(&mut env, |obs| match sources.get(actor) {
+                Some(source) => source_action(source.as_ref(), obs),
+                None => Ok(agent.deterministic_action(obs)?),
+            })?;
+            let scores = agent.guidance_scores_at(&sources, &episode.states, req.seed)?;
+            acted.add(&episode, &scores.score, &scores.q);
+        }
+        rollouts.push(acted.summary(&candidates[actor], &candidates, req.episodes));
+    }
+    Ok(Probe {
+        run_dir: req.run_dir.clone(),
+        task: config.env.task.clone(),
+        algorithm: format!("{:?}", config.agent.algorithm).to_lowercase(),
+        env_step,
+        alpha: agent.alpha(),
+        candidates,
+        rollouts,
+    })
+}
+
+/// The probe as a table, one row per candidate acting.
+pub fn render(probe: &Probe) -> String {
+    let mut out = format!(
+        "{} ({} on {}, checkpoint at env step {}, alpha {:.3e})\n\
+         wins: the share of the visited states at which each candidate has the largest eq. 6 score\n\n",
+        probe.run_dir.display(),
+        probe.algorithm,
+        probe.task,
+        probe.env_step,
+        probe.alpha
+    );
+    let names = probe.candidates.join(" / ");
+    out += &format!(
+        "| acting | success | mean return | wins ({names}) | wins until success | score − target's | min Q − target's |\n\
+         | --- | ---: | ---: | --- | --- | --- | --- |\n"
+    );
+    let shares = |m: &BTreeMap<String, f64>, digits: usize| {
+        if m.is_empty() {
+            return "–".to_owned();
+        }
+        probe
+            .candidates
+            .iter()
+            .map(|c| format!("{:.digits$}", m.get(c).copied().unwrap_or(0.0)))
+            .collect::<Vec<_>>()
+            .join(" / ")
+    };
+    for r in &probe.rollouts {
+        out += &format!(
+            "| {} | {:.2} | {:.0} | {} | {} | {} | {} |\n",
+            r.policy,
+            r.success_rate,
+            r.mean_return,
+            shares(&r.wins, 2),
+            shares(&r.wins_until_success, 2),
+            shares(&r.advantage_over_target, 1),
+            shares(&r.q_over_target, 1),
+        );
+    }
+    out
+}
+
+struct Episode {
+    states: Vec<Vec<f64>>,
+    /// The index of the first state after which the task's success signal was set.
+    first_success: Option<usize>,
+    ret: f64,
+}
+
+fn run_episode(
+    env: &mut Box<dyn Environment>,
+    mut act: impl FnMut(&[f64]) -> Result<Vec<f64>>,
+) -> Result<Episode> {
+    let mut obs = env.reset().context("cannot reset the task")?;
+    let mut episode = Episode {
+        states: Vec::with_capacity(env.max_episode_steps()),
+        first_success: None,
+        ret: 0.0,
+    };
+    for t in 0..env.max_episode_steps() {
+        let action = act(&obs)?;
+        let step = env.step(&action).context("cannot step the task")?;
+        episode.states.push(std::mem::replace(&mut obs, step.obs));
+        episode.ret += step.reward;
+        if step.success && episode.first_success.is_none() {
+            episode.first_success = Some(t);
+        }
+        if step.terminated || step.truncated {
+            break;
+        }
+    }
+    Ok(episode)
+}
+
+/// `tanh` of a source's mean at one state: how it acts deterministically.
+fn source_action(source: &dyn SourcePolicy, obs: &[f64]) -> Result<Vec<f64>> {
+    let flat: Vec<f32> = obs.iter().map(|&x| x as f32).collect();
+    let out = source.gaussian(&flat, 1)?;
+    Ok(out.mean.iter().map(|&m| f64::from(m).tanh()).collect())
+}
+
+/// Counts over one candidate's episodes.
+#[derive(Default)]
+struct Acted {
+    successes: usize,
+    ret: f64,
+    wins: Vec<usize>,
+    states: usize,
+    wins_until_success: Vec<usize>,
+    states_until_success: usize,
+    advantage: Vec<f64>,
+    q_advantage: Vec<f64>,
+}
+
+impl Acted {
+    fn add(&mut self, episode: &Episode, scores: &[Vec<f64>], q: &[Vec<f64>]) {
+        let c = scores.len();
+        self.wins.resize(c, 0);
+        self.wins_until_success.resize(c, 0);
+        self.advantage.resize(c, 0.0);
+        self.q_advantage.resize(c, 0.0);
+        self.ret += episode.ret;
+        self.successes += usize::from(episode.first_success.is_some());
+        let target = &scores[c - 1];
+        for b in 0..episode.states.len() {
+            let best = (0..c)
+                .max_by(|&i, &j| scores[i][b].total_cmp(&scores[j][b]))
+                .expect("at least the target policy");
+            self.wins[best] += 1;
+            self.states += 1;
+            if episode.first_success.is_some_and(|t| b <= t) {
+                self.wins_until_success[best] += 1;
+                self.states_until_success += 1;
+            }
+            for (i, s) in scores.iter().enumerate() {
+                self.advantage[i] += s[b] - target[b];
+                self.q_advantage[i] += q[i][b] - q[c - 1][b];
+            }
+        }
+    }
+
+    fn summary(&self, policy: &str, candidates: &[String], episodes: usize) -> Rollout {
+        let share = |counts: &[usize], total: usize| -> BTreeMap<String, f64> {
+            if total == 0 {
+                return BTreeMap::new();
+            }
+            candidates
+                .iter()
+                .zip(counts)
+                .map(|(n, &k)| (n.clone(), k as f64 / total as f64))
+                .collect()
+        };
+        let mean_per_state = |sums: &[f64]| -> BTreeMap<String, f64> {
+            candidates
+                .iter()
+                .zip(sums)
+                .map(|(n, &a)| (n.clone(), a / self.states.max(1) as f64))
+                .collect()
+        };
+        Rollout {
+            policy: policy.to_owned(),
+            episodes,
+            success_rate: self.successes as f64 / episodes as f64,
+            mean_return: self.ret / episodes as f64,
+            wins: share(&self.wins, self.states),
+            wins_until_success: share(&self.wins_until_success, self.states_until_success),
+            advantage_over_target: mean_per_state(&self.advantage),
+            q_over_target: mean_per_state(&self.q_advantage),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_counts_give_shares_over_all_states_and_until_the_first_success() {
+        let episode = Episode {
+            states: vec![vec![0.0]; 3],
+            first_success: Some(1),
+            ret: 6.0,
+        };
+        // Two candidates (a source, then the target): the source wins states 0 and 2.
+        let scores = vec![vec![2.0, 0.0, 5.0], vec![1.0, 1.0, 1.0]];
+        let mut acted = Acted::default();
+        let q = vec![vec![3.0, 0.0, 5.0], vec![1.0, 2.0, 1.0]];
+        acted.add(&episode, &scores, &q);
+        let names = vec!["push-v3".to_owned(), TARGET.to_owned()];
+        let r = acted.summary("push-v3", &names, 1);
+        assert_eq!(r.success_rate, 1.0);
+        assert_eq!(r.mean_return, 6.0);
+        assert_eq!(r.wins["push-v3"], 2.0 / 3.0);
+        assert_eq!(r.wins_until_success["push-v3"], 0.5);
+        assert_eq!(r.wins_until_success[TARGET], 0.5);
+        assert_eq!(r.advantage_over_target["push-v3"], (1.0 - 1.0 + 4.0) / 3.0);
+        assert_eq!(r.advantage_over_target[TARGET], 0.0);
+        assert_eq!(r.q_over_target["push-v3"], (2.0 - 2.0 + 4.0) / 3.0);
+    }
+
+    #[test]
+    fn a_folder_without_a_run_is_refused_with_what_is_missing() {
+        let dir = tempfile::tempdir().unwrap();
+        let err = probe(&ProbeRequest {
+            run_dir: dir.path().to_owned(),
+            episodes: 1,
+            seed: 0,
+        })
+        .unwrap_err();
+        assert!(format!("{err:#}").contains("config.toml"), "{err:#}");
+    }
+}
