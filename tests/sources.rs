@@ -321,6 +321,20 @@ kind = "random"
         }
     }
     assert!(rollouts[0]["wins_until_success"].as_object().unwrap().len() == 3);
+    // The Monte-Carlo check replays the script's successful episodes (3 states each).
+    let check = &rollouts[0]["one_step"];
+    assert!(check["states"].as_u64().unwrap() >= 2, "{check}");
+    for key in ["return_gap", "critic_gap", "source_return", "target_return"] {
+        assert!(check[key].as_f64().unwrap().is_finite(), "{check}");
+    }
+    assert!(
+        rollouts[1]["one_step"].is_null(),
+        "no success, nothing to check"
+    );
+    assert!(
+        rollouts[2]["one_step"].is_null(),
+        "the target policy is not checked"
+    );
     assert!(
         rollouts[1]["wins_until_success"]
             .as_object()

@@ -106,9 +106,13 @@ pub enum SourcesCommand {
         /// Seeds the episodes (every candidate sees the same goals) and eq. 6's samples.
         #[arg(long, default_value_t = 0)]
         seed: u64,
+        /// States of each successful source episode at which the critics' view of the
+        /// source's action is checked against Monte-Carlo returns (0: no check).
+        #[arg(long, default_value_t = 3)]
+        one_step_states: usize,
         /// Print one JSON object {run_dir, task, algorithm, env_step, alpha, candidates,
         /// rollouts: [{policy, episodes, success_rate, mean_return, wins,
-        /// wins_until_success, advantage_over_target, q_over_target}]}.
+        /// wins_until_success, advantage_over_target, q_over_target, one_step}]}.
         #[arg(long)]
         json: bool,
     },
@@ -223,12 +227,14 @@ pub fn run(cmd: SourcesCommand) -> Result<()> {
             run,
             episodes,
             seed,
+            one_step_states,
             json,
         } => {
             let probe = guidance_probe::probe(&ProbeRequest {
                 run_dir: run.clone(),
                 episodes,
                 seed,
+                one_step_states,
             })
             .with_context(|| format!("probing the guidance of {} failed", run.display()))?;
             if json {

@@ -31,6 +31,9 @@ pub struct ProbeRequest {
     pub episodes: usize,
     /// Seeds the episodes' goals (each candidate sees the same ones) and eq. 6's samples.
     pub seed: u64,
+    /// States of each successful source episode at which the critics are checked against
+    /// Monte-Carlo returns ([`OneStep`]); 0 skips the check.
+    pub one_step_states: usize,
 }
 
 /// `iob sources probe --json`.
@@ -66,6 +69,31 @@ pub struct Rollout {
     /// The same for the critics' part of the score alone (`min_k Q`, no `−α log π`): the
     /// rest of the difference is the entropy term.
     pub q_over_target: BTreeMap<String, f64>,
+    /// For a source, the critics against Monte-Carlo returns at states of its successful
+    /// episodes (`None` for the target policy, or with no success or no states asked).
+    pub one_step: Option<OneStep>,
+}
+
+/// What eq. 6 compares at a state, measured by Monte-Carlo instead of by the critics: the
+/// source's action then the target policy, against the target policy throughout. The
+/// critics estimate Q^π_tar, so the first gap is what they should see; following the source
+/// throughout is what the source's behaviour is worth there, which no score of eq. 6
+/// contains. Returns are discounted with the run's γ, every action deterministic (`tanh`
+/// of the mean), from states `t` of a successful episode up to its first success.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct OneStep {
+    pub states: usize,
+    /// Mean of G(source's action, then π_tar) − G(π_tar).
+    pub return_gap: f64,
+    /// Mean of the critics' min-Q of the source's minus the target policy's, at the same
+    /// states (the `q_over_target` of those states).
+    pub critic_gap: f64,
+    /// The share of those states at which the two gaps have the same sign.
+    pub sign_agreement: f64,
+    /// Mean G following the source throughout.
+    pub source_return: f64,
+    /// Mean G following the target policy throughout.
+    pub target_return: f64,
 }
 
 /// Runs the probe; fails, saying what is missing, on a folder that is not an IOB or CUP
@@ -110,20 +138,50 @@ pub fn probe(req: &ProbeRequest) -> Result<Probe> {
     let mut candidates: Vec<String> = sources.iter().map(|s| s.name().to_owned()).collect();
     candidates.push(TARGET.to_owned());
 
+    let gamma = config.agent.gamma;
+    let target = sources.len();
     let mut rollouts = Vec::with_capacity(candidates.len());
     for actor in 0..candidates.len() {
-        env.seed(req.seed);
         let mut acted = Acted::default();
-        for _ in 0..req.episodes {
-            agent.start_episode();
-            let episode = run_episode(&mut env, |obs| match sources.get(actor) {
+        let mut checks = OneStepSums::default();
+        for e in 0..req.episodes as u64 {
+            let seed = req.seed + e;
+            let act = |agent: &mut Agent, who: usize, obs: &[f64]| match sources.get(who) {
                 Some(source) => source_action(source.as_ref(), obs),
                 None => Ok(agent.deterministic_action(obs)?),
-            })?;
+            };
+            agent.start_episode();
+            let episode = run_episode(&mut env, seed, |obs| act(&mut agent, actor, obs))?;
             let scores = agent.guidance_scores_at(&sources, &episode.states, req.seed)?;
             acted.add(&episode, &scores.score, &scores.q);
+            let Some(until) = episode.first_success.filter(|_| actor != target) else {
+                continue;
+            };
+            for t in spread(until, req.one_step_states) {
+                let prefix = &episode.actions[..t];
+                let mut from_t = |first: usize, then: usize| {
+                    agent.start_episode();
+                    discounted_return(
+                        &mut env,
+                        seed,
+                        prefix,
+                        &episode.states[t],
+                        gamma,
+                        |k, obs| act(&mut agent, if k == 0 { first } else { then }, obs),
+                    )
+                };
+                let target_throughout = from_t(target, target)?;
+                checks.add(
+                    from_t(actor, target)? - target_throughout,
+                    scores.q[actor][t] - scores.q[target][t],
+                    from_t(actor, actor)?,
+                    target_throughout,
+                );
+            }
         }
-        rollouts.push(acted.summary(&candidates[actor], &candidates, req.episodes));
+        let mut rollout = acted.summary(&candidates[actor], &candidates, req.episodes);
+        rollout.one_step = checks.summary();
+        rollouts.push(rollout);
     }
     Ok(Probe {
         run_dir: req.run_dir.clone(),
@@ -163,7 +221,20 @@ pub fn render(probe: &Probe) -> String {
             .collect::<Vec<_>>()
             .join(" / ")
     };
+    let mut checks = String::new();
     for r in &probe.rollouts {
+        if let Some(c) = &r.one_step {
+            checks += &format!(
+                "| {} | {} | {:.2} | {:.2} | {:.2} | {:.0} | {:.0} |\n",
+                r.policy,
+                c.states,
+                c.return_gap,
+                c.critic_gap,
+                c.sign_agreement,
+                c.source_return,
+                c.target_return
+            );
+        }
         out += &format!(
             "| {} | {:.2} | {:.0} | {} | {} | {} | {} |\n",
             r.policy,
@@ -175,23 +246,36 @@ pub fn render(probe: &Probe) -> String {
             shares(&r.q_over_target, 1),
         );
     }
+    if !checks.is_empty() {
+        out += "\nAt states of each source's successful episodes (discounted Monte-Carlo returns G, \
+                deterministic actions):\n\n\
+                | source | states | G(source's action, then target) − G(target) | critics' min Q − target's | same sign | G(source throughout) | G(target throughout) |\n\
+                | --- | ---: | ---: | ---: | ---: | ---: | ---: |\n";
+        out += &checks;
+    }
     out
 }
 
 struct Episode {
     states: Vec<Vec<f64>>,
+    /// The action taken at each state.
+    actions: Vec<Vec<f64>>,
     /// The index of the first state after which the task's success signal was set.
     first_success: Option<usize>,
     ret: f64,
 }
 
+/// One episode from a reset seeded `seed` (so that it can be replayed), to its end.
 fn run_episode(
     env: &mut Box<dyn Environment>,
+    seed: u64,
     mut act: impl FnMut(&[f64]) -> Result<Vec<f64>>,
 ) -> Result<Episode> {
+    env.seed(seed);
     let mut obs = env.reset().context("cannot reset the task")?;
     let mut episode = Episode {
         states: Vec::with_capacity(env.max_episode_steps()),
+        actions: Vec::with_capacity(env.max_episode_steps()),
         first_success: None,
         ret: 0.0,
     };
@@ -199,6 +283,7 @@ fn run_episode(
         let action = act(&obs)?;
         let step = env.step(&action).context("cannot step the task")?;
         episode.states.push(std::mem::replace(&mut obs, step.obs));
+        episode.actions.push(action);
         episode.ret += step.reward;
         if step.success && episode.first_success.is_none() {
             episode.first_success = Some(t);
@@ -208,6 +293,78 @@ fn run_episode(
         }
     }
     Ok(episode)
+}
+
+/// `n` states spread evenly over `0..=until` (fewer when the path is shorter).
+fn spread(until: usize, n: usize) -> Vec<usize> {
+    let mut at: Vec<usize> = (0..n).map(|i| i * until / n.max(1)).collect();
+    at.dedup();
+    at
+}
+
+/// The discounted return from state `t` of the episode seeded `seed`, reached again by
+/// replaying `prefix` (MuJoCo steps are deterministic; `expected` checks it), acting with
+/// `act(k, obs)` at the `k`-th step from there.
+fn discounted_return(
+    env: &mut Box<dyn Environment>,
+    seed: u64,
+    prefix: &[Vec<f64>],
+    expected: &[f64],
+    gamma: f64,
+    mut act: impl FnMut(usize, &[f64]) -> Result<Vec<f64>>,
+) -> Result<f64> {
+    env.seed(seed);
+    let mut obs = env.reset().context("cannot reset the task")?;
+    for action in prefix {
+        obs = env.step(action).context("cannot step the task")?.obs;
+    }
+    if obs != expected {
+        bail!("replaying an episode did not reach the same state: the task is not deterministic");
+    }
+    let (mut g, mut discount) = (0.0, 1.0);
+    for k in 0..env.max_episode_steps() - prefix.len() {
+        let step = env.step(&act(k, &obs)?).context("cannot step the task")?;
+        g += discount * step.reward;
+        discount *= gamma;
+        obs = step.obs;
+        if step.terminated || step.truncated {
+            break;
+        }
+    }
+    Ok(g)
+}
+
+#[derive(Default)]
+struct OneStepSums {
+    states: usize,
+    return_gap: f64,
+    critic_gap: f64,
+    agree: usize,
+    source_return: f64,
+    target_return: f64,
+}
+
+impl OneStepSums {
+    fn add(&mut self, return_gap: f64, critic_gap: f64, source_return: f64, target_return: f64) {
+        self.states += 1;
+        self.return_gap += return_gap;
+        self.critic_gap += critic_gap;
+        self.agree += usize::from((return_gap > 0.0) == (critic_gap > 0.0));
+        self.source_return += source_return;
+        self.target_return += target_return;
+    }
+
+    fn summary(&self) -> Option<OneStep> {
+        let n = self.states as f64;
+        (self.states > 0).then(|| OneStep {
+            states: self.states,
+            return_gap: self.return_gap / n,
+            critic_gap: self.critic_gap / n,
+            sign_agreement: self.agree as f64 / n,
+            source_return: self.source_return / n,
+            target_return: self.target_return / n,
+        })
+    }
 }
 
 /// `tanh` of a source's mean at one state: how it acts deterministically.
@@ -284,6 +441,7 @@ impl Acted {
             wins_until_success: share(&self.wins_until_success, self.states_until_success),
             advantage_over_target: mean_per_state(&self.advantage),
             q_over_target: mean_per_state(&self.q_advantage),
+            one_step: None,
         }
     }
 }
@@ -296,6 +454,7 @@ mod tests {
     fn the_counts_give_shares_over_all_states_and_until_the_first_success() {
         let episode = Episode {
             states: vec![vec![0.0]; 3],
+            actions: vec![vec![0.0]; 3],
             first_success: Some(1),
             ret: 6.0,
         };
@@ -323,6 +482,7 @@ mod tests {
             run_dir: dir.path().to_owned(),
             episodes: 1,
             seed: 0,
+            one_step_states: 0,
         })
         .unwrap_err();
         assert!(format!("{err:#}").contains("config.toml"), "{err:#}");
