@@ -26,6 +26,22 @@ fn run_json(cmd: &mut Command) -> Value {
     serde_json::from_slice(&out.stdout).unwrap()
 }
 
+/// `iob train --config CONFIG --out RUN`, which must succeed.
+fn train(config: &Path, run: &Path) {
+    let out = iob()
+        .args(["train", "--no-progress", "--config"])
+        .arg(config)
+        .arg("--out")
+        .arg(run)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
 fn keys(v: &Value) -> Vec<String> {
     let mut k: Vec<String> = v.as_object().unwrap().keys().cloned().collect();
     k.sort();
@@ -250,18 +266,7 @@ kind = "random"
     )
     .unwrap();
     let run = dir.path().join("run");
-    let out = iob()
-        .args(["train", "--no-progress", "--config"])
-        .arg(&config)
-        .arg("--out")
-        .arg(&run)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    train(&config, &run);
     let probe = |seed: &str| {
         run_json(
             iob()
@@ -349,18 +354,7 @@ kind = "random"
     let without_sources = &text[..text.find("[[sources]]").unwrap()];
     std::fs::write(&sac, without_sources.replace("\"iob\"", "\"sac\"")).unwrap();
     let sac_run = dir.path().join("sac-run");
-    let ok = iob()
-        .args(["train", "--no-progress", "--config"])
-        .arg(&sac)
-        .arg("--out")
-        .arg(&sac_run)
-        .output()
-        .unwrap();
-    assert!(
-        ok.status.success(),
-        "{}",
-        String::from_utf8_lossy(&ok.stderr)
-    );
+    train(&sac, &sac_run);
     let out = iob()
         .args(["sources", "probe", "--run"])
         .arg(&sac_run)
