@@ -293,6 +293,7 @@ kind = "random"
             "env_step",
             "rollouts",
             "run_dir",
+            "target_critics",
             "task"
         ]
     );
@@ -347,6 +348,21 @@ kind = "random"
             .is_empty()
     );
     assert_eq!(probe("3"), v, "the same seed probes alike");
+    let lagged = run_json(
+        iob()
+            .args(["sources", "probe", "--episodes", "2", "--seed", "3"])
+            .args(["--target-critics", "--json", "--run"])
+            .arg(&run),
+    );
+    assert_eq!(lagged["target_critics"], true);
+    assert_eq!(
+        lagged["rollouts"][0]["success_rate"], 1.0,
+        "the same episodes"
+    );
+    assert_ne!(
+        lagged["rollouts"][0]["q_over_target"], v["rollouts"][0]["q_over_target"],
+        "other critics, other scores"
+    );
 
     // A SAC run has no guidance to probe.
     let sac = dir.path().join("sac.toml");

@@ -110,8 +110,12 @@ pub enum SourcesCommand {
         /// source's action is checked against Monte-Carlo returns (0: no check).
         #[arg(long, default_value_t = 3)]
         one_step_states: usize,
-        /// Print one JSON object {run_dir, task, algorithm, env_step, alpha, candidates,
-        /// rollouts: [{policy, episodes, success_rate, mean_return, wins,
+        /// Score with the target critics (Polyak averages) instead of the critics the
+        /// update's eq. 6 uses.
+        #[arg(long)]
+        target_critics: bool,
+        /// Print one JSON object {run_dir, task, algorithm, env_step, alpha, target_critics,
+        /// candidates, rollouts: [{policy, episodes, success_rate, mean_return, wins,
         /// wins_until_success, advantage_over_target, q_over_target, one_step}]}.
         #[arg(long)]
         json: bool,
@@ -228,6 +232,7 @@ pub fn run(cmd: SourcesCommand) -> Result<()> {
             episodes,
             seed,
             one_step_states,
+            target_critics,
             json,
         } => {
             let probe = guidance_probe::probe(&ProbeRequest {
@@ -235,6 +240,7 @@ pub fn run(cmd: SourcesCommand) -> Result<()> {
                 episodes,
                 seed,
                 one_step_states,
+                target_critics,
             })
             .with_context(|| format!("probing the guidance of {} failed", run.display()))?;
             if json {

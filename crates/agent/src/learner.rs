@@ -1022,12 +1022,15 @@ impl Agent {
     /// `sources` in order, the target policy last), with this agent's critics, α and
     /// `agent.guidance_samples` actions per candidate drawn from a stream of `seed`: which
     /// policy the guidance would pick at states the caller chose (`iob sources probe`).
-    /// The agent's own RNG streams are left as they are.
+    /// The agent's own RNG streams are left as they are. With `target_critics` the scores
+    /// use the slowly moving target critics Q_θ̄k instead of the critics eq. 6 uses in the
+    /// update (what the authors' CUP code scores with; a diagnostic here).
     pub fn guidance_scores_at(
         &self,
         sources: &[Box<dyn SourcePolicy>],
         obs: &[Vec<f64>],
         seed: u64,
+        target_critics: bool,
     ) -> Result<GuidanceScores> {
         if !self.cfg.algorithm.uses_guidance() {
             return Err(AgentError::Invalid(format!(
@@ -1083,16 +1086,13 @@ impl Agent {
             let m = self.cfg.guidance_samples as i64;
             let mut rng = rng_for(seed, stream::UPDATE);
             let noise = normal(&mut rng, &[c, m, b as i64, a as i64], self.device);
-            let with_alpha = |alpha| {
-                guidance::scores(
-                    &self.critics,
-                    &obs,
-                    &candidates,
-                    &noise,
-                    alpha,
-                    self.precision,
-                )
+            let critics = if target_critics {
+                &self.targets
+            } else {
+                &self.critics
             };
+            let with_alpha =
+                |alpha| guidance::scores(critics, &obs, &candidates, &noise, alpha, self.precision);
             // The same actions with α = 0: the critics' part of each score alone.
             (with_alpha(self.alpha()), with_alpha(0.0))
         });

@@ -34,6 +34,8 @@ pub struct ProbeRequest {
     /// States of each successful source episode at which the critics are checked against
     /// Monte-Carlo returns ([`OneStep`]); 0 skips the check.
     pub one_step_states: usize,
+    /// Score with the target critics Q_θ̄k instead of the critics the update's eq. 6 uses.
+    pub target_critics: bool,
 }
 
 /// `iob sources probe --json`.
@@ -45,6 +47,8 @@ pub struct Probe {
     /// The env step of the checkpoint probed.
     pub env_step: u64,
     pub alpha: f64,
+    /// Whether the scores came from the target critics (`--target-critics`).
+    pub target_critics: bool,
     /// The candidates, the sources first and the target policy last (eq. 5's order).
     pub candidates: Vec<String>,
     /// One entry per candidate acting.
@@ -152,7 +156,12 @@ pub fn probe(req: &ProbeRequest) -> Result<Probe> {
             };
             agent.start_episode();
             let episode = run_episode(&mut env, seed, |obs| act(&mut agent, actor, obs))?;
-            let scores = agent.guidance_scores_at(&sources, &episode.states, req.seed)?;
+            let scores = agent.guidance_scores_at(
+                &sources,
+                &episode.states,
+                req.seed,
+                req.target_critics,
+            )?;
             acted.add(&episode, &scores.score, &scores.q);
             let Some(until) = episode.first_success.filter(|_| actor != target) else {
                 continue;
@@ -189,6 +198,7 @@ pub fn probe(req: &ProbeRequest) -> Result<Probe> {
         algorithm: format!("{:?}", config.agent.algorithm).to_lowercase(),
         env_step,
         alpha: agent.alpha(),
+        target_critics: req.target_critics,
         candidates,
         rollouts,
     })
@@ -197,13 +207,18 @@ pub fn probe(req: &ProbeRequest) -> Result<Probe> {
 /// The probe as a table, one row per candidate acting.
 pub fn render(probe: &Probe) -> String {
     let mut out = format!(
-        "{} ({} on {}, checkpoint at env step {}, alpha {:.3e})\n\
+        "{} ({} on {}, checkpoint at env step {}, alpha {:.3e}{})\n\
          wins: the share of the visited states at which each candidate has the largest eq. 6 score\n\n",
         probe.run_dir.display(),
         probe.algorithm,
         probe.task,
         probe.env_step,
-        probe.alpha
+        probe.alpha,
+        if probe.target_critics {
+            ", scored with the target critics"
+        } else {
+            ""
+        }
     );
     let names = probe.candidates.join(" / ");
     out += &format!(
@@ -483,6 +498,7 @@ mod tests {
             episodes: 1,
             seed: 0,
             one_step_states: 0,
+            target_critics: false,
         })
         .unwrap_err();
         assert!(format!("{err:#}").contains("config.toml"), "{err:#}");
