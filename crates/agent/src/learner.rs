@@ -1060,25 +1060,10 @@ impl Agent {
             });
         }
         let flat: Vec<f32> = obs.iter().flatten().map(|&x| x as f32).collect();
-        let shape = [b as i64, a as i64];
-        let mut means = Vec::with_capacity(sources.len());
-        let mut log_stds = Vec::with_capacity(sources.len());
-        for source in sources {
-            let SourceOutput { mean, log_std } = source.gaussian(&flat, b)?;
-            means.push(Tensor::from_slice(&mean).view(shape));
-            log_stds.push(Tensor::from_slice(&log_std).view(shape));
-        }
-        let stack = |t: &[Tensor]| {
-            if t.is_empty() {
-                Tensor::zeros([0, b as i64, a as i64], (Kind::Float, self.device))
-            } else {
-                Tensor::stack(t, 0).to_device(self.device)
-            }
-        };
-        let (mean, log_std) = (stack(&means), stack(&log_stds));
         let obs = Tensor::from_slice(&flat)
             .view([b as i64, d as i64])
             .to_device(self.device);
+        let (mean, log_std) = haar::source_gaussians_at(sources, &obs, self.device)?;
         let (score, q) = tch::no_grad(|| {
             let pi = self.actor.forward(&obs);
             let candidates = guidance::candidate_set(&mean, &log_std, &pi);

@@ -183,7 +183,8 @@ pub fn probe(req: &ProbeRequest) -> Result<Probe> {
                 checks.add(
                     from_t(actor, target)? - target_throughout,
                     scores.q[actor][t] - scores.q[target][t],
-                    from_t(actor, actor)?,
+                    // The source throughout is the episode itself from t (replays are exact).
+                    discounted(&episode.rewards[t..], gamma),
                     target_throughout,
                 );
             }
@@ -275,9 +276,10 @@ struct Episode {
     states: Vec<Vec<f64>>,
     /// The action taken at each state.
     actions: Vec<Vec<f64>>,
+    /// The reward of each step.
+    rewards: Vec<f64>,
     /// The index of the first state after which the task's success signal was set.
     first_success: Option<usize>,
-    ret: f64,
 }
 
 /// One episode from a reset seeded `seed` (so that it can be replayed), to its end.
@@ -291,15 +293,15 @@ fn run_episode(
     let mut episode = Episode {
         states: Vec::with_capacity(env.max_episode_steps()),
         actions: Vec::with_capacity(env.max_episode_steps()),
+        rewards: Vec::with_capacity(env.max_episode_steps()),
         first_success: None,
-        ret: 0.0,
     };
     for t in 0..env.max_episode_steps() {
         let action = act(&obs)?;
         let step = env.step(&action).context("cannot step the task")?;
         episode.states.push(std::mem::replace(&mut obs, step.obs));
         episode.actions.push(action);
-        episode.ret += step.reward;
+        episode.rewards.push(step.reward);
         if step.success && episode.first_success.is_none() {
             episode.first_success = Some(t);
         }
@@ -336,17 +338,26 @@ fn discounted_return(
     if obs != expected {
         bail!("replaying an episode did not reach the same state: the task is not deterministic");
     }
-    let (mut g, mut discount) = (0.0, 1.0);
+    let mut rewards = Vec::with_capacity(env.max_episode_steps() - prefix.len());
     for k in 0..env.max_episode_steps() - prefix.len() {
         let step = env.step(&act(k, &obs)?).context("cannot step the task")?;
-        g += discount * step.reward;
-        discount *= gamma;
+        rewards.push(step.reward);
         obs = step.obs;
         if step.terminated || step.truncated {
             break;
         }
     }
-    Ok(g)
+    Ok(discounted(&rewards, gamma))
+}
+
+/// `Σ_k γ^k r_k`.
+fn discounted(rewards: &[f64], gamma: f64) -> f64 {
+    let (mut g, mut discount) = (0.0, 1.0);
+    for r in rewards {
+        g += discount * r;
+        discount *= gamma;
+    }
+    g
 }
 
 #[derive(Default)]
@@ -409,7 +420,7 @@ impl Acted {
         self.wins_until_success.resize(c, 0);
         self.advantage.resize(c, 0.0);
         self.q_advantage.resize(c, 0.0);
-        self.ret += episode.ret;
+        self.ret += episode.rewards.iter().sum::<f64>();
         self.successes += usize::from(episode.first_success.is_some());
         let target = &scores[c - 1];
         for b in 0..episode.states.len() {
@@ -470,8 +481,8 @@ mod tests {
         let episode = Episode {
             states: vec![vec![0.0]; 3],
             actions: vec![vec![0.0]; 3],
+            rewards: vec![1.0, 2.0, 3.0],
             first_success: Some(1),
-            ret: 6.0,
         };
         // Two candidates (a source, then the target): the source wins states 0 and 2.
         let scores = vec![vec![2.0, 0.0, 5.0], vec![1.0, 1.0, 1.0]];
