@@ -316,6 +316,8 @@ kind = "random"
         let total: f64 = wins.values().map(|x| x.as_f64().unwrap()).sum();
         assert!((total - 1.0).abs() < 1e-9, "shares of every state: {r}");
         assert_eq!(r["advantage_over_target"]["target"], 0.0);
+        assert_eq!(r["mean_q_over_target"]["target"], 0.0);
+        assert_eq!(r["mean_q_over_target"].as_object().unwrap().len(), 3);
         // A candidate that wins every state scores above the target policy on average.
         for (name, share) in wins {
             if share.as_f64().unwrap() == 1.0 && name != "target" {
@@ -330,7 +332,13 @@ kind = "random"
     // The Monte-Carlo check replays the script's successful episodes (3 states each).
     let check = &rollouts[0]["one_step"];
     assert!(check["states"].as_u64().unwrap() >= 2, "{check}");
-    for key in ["return_gap", "critic_gap", "source_return", "target_return"] {
+    for key in [
+        "return_gap",
+        "critic_gap",
+        "critic_mean_gap",
+        "source_return",
+        "target_return",
+    ] {
         assert!(check[key].as_f64().unwrap().is_finite(), "{check}");
     }
     assert!(

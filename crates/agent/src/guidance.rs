@@ -133,6 +133,33 @@ fn raw_scores(
     (q_min - sample.log_prob * alpha).mean_dim(1, false, Kind::Float)
 }
 
+/// `mean_m mean_k Q_θk(s, a_m)`, `[C, B]`, with the actions [`scores`] draws from the same
+/// `noise`, in fp32: the ensemble's average where eq. 8 takes its minimum, so that a
+/// diagnostic can tell the members' disagreement from what they agree on.
+pub fn mean_q(
+    critics: &Ensemble,
+    obs: &Tensor,
+    candidates: &TanhGaussian,
+    noise: &Tensor,
+) -> Tensor {
+    tch::no_grad(|| {
+        let (c, m, b, a) = {
+            let s = noise.size();
+            (s[0], s[1], s[2], s[3])
+        };
+        let per_sample = TanhGaussian {
+            mean: candidates.mean.unsqueeze(1),
+            log_std: candidates.log_std.unsqueeze(1),
+        };
+        let actions = per_sample.sample(noise).action.view([c * m, b, a]);
+        critics
+            .forward_shared(&critics.state_part(obs), &actions)
+            .mean_dim(0, false, Kind::Float)
+            .view([c, m, b])
+            .mean_dim(1, false, Kind::Float)
+    })
+}
+
 /// π_g(·|s) = argmax over the candidates of the eq. 6 scores.
 pub fn select(
     critics: &Ensemble,
@@ -265,6 +292,20 @@ mod tests {
         // Best minus second: 2, 1 and 10.
         assert!((score_margin(&score) - 13.0 / 3.0).abs() < 1e-6);
         assert_eq!(score_margin(&score.narrow(0, 0, 1)), 0.0);
+    }
+
+    #[test]
+    fn the_mean_q_averages_the_members_on_the_scores_own_actions() {
+        // known_q's members are Q = a and Q = a + 1: their minimum is a, their mean a + 0.5.
+        let q = known_q();
+        let obs = Tensor::zeros([4, 1], (Kind::Float, Device::Cpu));
+        let cands = gaussians(&[0.3; 12], &[-1.0; 12]);
+        let noise = normal(&mut rng_for(2, 0), &[3, 8, 4, 1], Device::Cpu);
+        let min_q = scores(&q, &obs, &cands, &noise, 0.0, Precision::Fp32);
+        let mean = mean_q(&q, &obs, &cands, &noise);
+        assert_eq!(mean.size(), [3, 4]);
+        let gap: Vec<f32> = Vec::try_from((mean - min_q).view([-1])).unwrap();
+        assert!(gap.iter().all(|g| (g - 0.5).abs() < 1e-6), "{gap:?}");
     }
 
     #[test]

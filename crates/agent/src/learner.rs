@@ -162,6 +162,9 @@ pub struct GuidanceScores {
     /// `mean_m min_k Q_θk(s, a_m)` with the same actions: the score without its entropy
     /// term, so that `score − q` is what `−α log π` adds.
     pub q: Vec<Vec<f64>>,
+    /// `mean_m mean_k Q_θk(s, a_m)` with the same actions: the ensemble's mean where eq. 8
+    /// takes its minimum, so that `q_mean − q` is the members' disagreement.
+    pub q_mean: Vec<Vec<f64>>,
 }
 
 impl Agent {
@@ -1056,7 +1059,8 @@ impl Agent {
             let empty = vec![Vec::new(); self.sources + 1];
             return Ok(GuidanceScores {
                 score: empty.clone(),
-                q: empty,
+                q: empty.clone(),
+                q_mean: empty,
             });
         }
         let flat: Vec<f32> = obs.iter().flatten().map(|&x| x as f32).collect();
@@ -1064,7 +1068,7 @@ impl Agent {
             .view([b as i64, d as i64])
             .to_device(self.device);
         let (mean, log_std) = haar::source_gaussians_at(sources, &obs, self.device)?;
-        let (score, q) = tch::no_grad(|| {
+        let (score, q, q_mean) = tch::no_grad(|| {
             let pi = self.actor.forward(&obs);
             let candidates = guidance::candidate_set(&mean, &log_std, &pi);
             let c = sources.len() as i64 + 1;
@@ -1079,7 +1083,11 @@ impl Agent {
             let with_alpha =
                 |alpha| guidance::scores(critics, &obs, &candidates, &noise, alpha, self.precision);
             // The same actions with α = 0: the critics' part of each score alone.
-            (with_alpha(self.alpha()), with_alpha(0.0))
+            (
+                with_alpha(self.alpha()),
+                with_alpha(0.0),
+                guidance::mean_q(critics, &obs, &candidates, &noise),
+            )
         });
         let rows = |t: &Tensor| -> Result<Vec<Vec<f64>>> {
             (0..=sources.len())
@@ -1094,6 +1102,7 @@ impl Agent {
         Ok(GuidanceScores {
             score: rows(&score)?,
             q: rows(&q)?,
+            q_mean: rows(&q_mean)?,
         })
     }
 

@@ -13,7 +13,7 @@ use std::collections::BTreeMap;
 use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
-use iob_agent::{Agent, Behavior, DeterministicPolicy, SourcePolicy};
+use iob_agent::{Agent, Behavior, DeterministicPolicy, GuidanceScores, SourcePolicy};
 use iob_env::Environment;
 use serde::{Deserialize, Serialize};
 
@@ -73,6 +73,10 @@ pub struct Rollout {
     /// The same for the critics' part of the score alone (`min_k Q`, no `−α log π`): the
     /// rest of the difference is the entropy term.
     pub q_over_target: BTreeMap<String, f64>,
+    /// The same with the ensemble's mean instead of its minimum (eq. 8): where it differs
+    /// from `q_over_target`, the members disagree more on one candidate's actions.
+    #[serde(default)]
+    pub mean_q_over_target: BTreeMap<String, f64>,
     /// For a source, the critics against Monte-Carlo returns at states of its successful
     /// episodes (`None` for the target policy, or with no success or no states asked).
     pub one_step: Option<OneStep>,
@@ -92,6 +96,9 @@ pub struct OneStep {
     /// Mean of the critics' min-Q of the source's minus the target policy's, at the same
     /// states (the `q_over_target` of those states).
     pub critic_gap: f64,
+    /// The same with the ensemble's mean Q instead of its minimum.
+    #[serde(default)]
+    pub critic_mean_gap: f64,
     /// The share of those states at which the two gaps have the same sign.
     pub sign_agreement: f64,
     /// Mean G following the source throughout.
@@ -162,7 +169,7 @@ pub fn probe(req: &ProbeRequest) -> Result<Probe> {
                 req.seed,
                 req.target_critics,
             )?;
-            acted.add(&episode, &scores.score, &scores.q);
+            acted.add(&episode, &scores);
             let Some(until) = episode.first_success.filter(|_| actor != target) else {
                 continue;
             };
@@ -183,6 +190,7 @@ pub fn probe(req: &ProbeRequest) -> Result<Probe> {
                 checks.add(
                     from_t(actor, target)? - target_throughout,
                     scores.q[actor][t] - scores.q[target][t],
+                    scores.q_mean[actor][t] - scores.q_mean[target][t],
                     // The source throughout is the episode itself from t (replays are exact).
                     discounted(&episode.rewards[t..], gamma),
                     target_throughout,
@@ -223,8 +231,8 @@ pub fn render(probe: &Probe) -> String {
     );
     let names = probe.candidates.join(" / ");
     out += &format!(
-        "| acting | success | mean return | wins ({names}) | wins until success | score − target's | min Q − target's |\n\
-         | --- | ---: | ---: | --- | --- | --- | --- |\n"
+        "| acting | success | mean return | wins ({names}) | wins until success | score − target's | min Q − target's | mean Q − target's |\n\
+         | --- | ---: | ---: | --- | --- | --- | --- | --- |\n"
     );
     let shares = |m: &BTreeMap<String, f64>, digits: usize| {
         if m.is_empty() {
@@ -241,18 +249,19 @@ pub fn render(probe: &Probe) -> String {
     for r in &probe.rollouts {
         if let Some(c) = &r.one_step {
             checks += &format!(
-                "| {} | {} | {:.2} | {:.2} | {:.2} | {:.0} | {:.0} |\n",
+                "| {} | {} | {:.2} | {:.2} | {:.2} | {:.2} | {:.0} | {:.0} |\n",
                 r.policy,
                 c.states,
                 c.return_gap,
                 c.critic_gap,
+                c.critic_mean_gap,
                 c.sign_agreement,
                 c.source_return,
                 c.target_return
             );
         }
         out += &format!(
-            "| {} | {:.2} | {:.0} | {} | {} | {} | {} |\n",
+            "| {} | {:.2} | {:.0} | {} | {} | {} | {} | {} |\n",
             r.policy,
             r.success_rate,
             r.mean_return,
@@ -260,13 +269,14 @@ pub fn render(probe: &Probe) -> String {
             shares(&r.wins_until_success, 2),
             shares(&r.advantage_over_target, 1),
             shares(&r.q_over_target, 1),
+            shares(&r.mean_q_over_target, 1),
         );
     }
     if !checks.is_empty() {
         out += "\nAt states of each source's successful episodes (discounted Monte-Carlo returns G, \
                 deterministic actions):\n\n\
-                | source | states | G(source's action, then target) − G(target) | critics' min Q − target's | same sign | G(source throughout) | G(target throughout) |\n\
-                | --- | ---: | ---: | ---: | ---: | ---: | ---: |\n";
+                | source | states | G(source's action, then target) − G(target) | critics' min Q − target's | mean Q − target's | same sign (min Q) | G(source throughout) | G(target throughout) |\n\
+                | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |\n";
         out += &checks;
     }
     out
@@ -365,16 +375,25 @@ struct OneStepSums {
     states: usize,
     return_gap: f64,
     critic_gap: f64,
+    critic_mean_gap: f64,
     agree: usize,
     source_return: f64,
     target_return: f64,
 }
 
 impl OneStepSums {
-    fn add(&mut self, return_gap: f64, critic_gap: f64, source_return: f64, target_return: f64) {
+    fn add(
+        &mut self,
+        return_gap: f64,
+        critic_gap: f64,
+        critic_mean_gap: f64,
+        source_return: f64,
+        target_return: f64,
+    ) {
         self.states += 1;
         self.return_gap += return_gap;
         self.critic_gap += critic_gap;
+        self.critic_mean_gap += critic_mean_gap;
         self.agree += usize::from((return_gap > 0.0) == (critic_gap > 0.0));
         self.source_return += source_return;
         self.target_return += target_return;
@@ -386,6 +405,7 @@ impl OneStepSums {
             states: self.states,
             return_gap: self.return_gap / n,
             critic_gap: self.critic_gap / n,
+            critic_mean_gap: self.critic_mean_gap / n,
             sign_agreement: self.agree as f64 / n,
             source_return: self.source_return / n,
             target_return: self.target_return / n,
@@ -411,15 +431,18 @@ struct Acted {
     states_until_success: usize,
     advantage: Vec<f64>,
     q_advantage: Vec<f64>,
+    mean_q_advantage: Vec<f64>,
 }
 
 impl Acted {
-    fn add(&mut self, episode: &Episode, scores: &[Vec<f64>], q: &[Vec<f64>]) {
+    fn add(&mut self, episode: &Episode, all: &GuidanceScores) {
+        let (scores, q, q_mean) = (&all.score, &all.q, &all.q_mean);
         let c = scores.len();
         self.wins.resize(c, 0);
         self.wins_until_success.resize(c, 0);
         self.advantage.resize(c, 0.0);
         self.q_advantage.resize(c, 0.0);
+        self.mean_q_advantage.resize(c, 0.0);
         self.ret += episode.rewards.iter().sum::<f64>();
         self.successes += usize::from(episode.first_success.is_some());
         let target = &scores[c - 1];
@@ -436,6 +459,7 @@ impl Acted {
             for (i, s) in scores.iter().enumerate() {
                 self.advantage[i] += s[b] - target[b];
                 self.q_advantage[i] += q[i][b] - q[c - 1][b];
+                self.mean_q_advantage[i] += q_mean[i][b] - q_mean[c - 1][b];
             }
         }
     }
@@ -467,6 +491,7 @@ impl Acted {
             wins_until_success: share(&self.wins_until_success, self.states_until_success),
             advantage_over_target: mean_per_state(&self.advantage),
             q_over_target: mean_per_state(&self.q_advantage),
+            mean_q_over_target: mean_per_state(&self.mean_q_advantage),
             one_step: None,
         }
     }
@@ -488,7 +513,15 @@ mod tests {
         let scores = vec![vec![2.0, 0.0, 5.0], vec![1.0, 1.0, 1.0]];
         let mut acted = Acted::default();
         let q = vec![vec![3.0, 0.0, 5.0], vec![1.0, 2.0, 1.0]];
-        acted.add(&episode, &scores, &q);
+        let q_mean = vec![vec![4.0, 1.0, 5.0], vec![1.0, 2.0, 2.0]];
+        acted.add(
+            &episode,
+            &GuidanceScores {
+                score: scores,
+                q,
+                q_mean,
+            },
+        );
         let names = vec!["push-v3".to_owned(), TARGET.to_owned()];
         let r = acted.summary("push-v3", &names, 1);
         assert_eq!(r.success_rate, 1.0);
@@ -499,6 +532,7 @@ mod tests {
         assert_eq!(r.advantage_over_target["push-v3"], (1.0 - 1.0 + 4.0) / 3.0);
         assert_eq!(r.advantage_over_target[TARGET], 0.0);
         assert_eq!(r.q_over_target["push-v3"], (2.0 - 2.0 + 4.0) / 3.0);
+        assert_eq!(r.mean_q_over_target["push-v3"], (3.0 - 1.0 + 3.0) / 3.0);
     }
 
     #[test]
