@@ -117,6 +117,16 @@ fn raw_scores(
     noise: &Tensor,
     alpha: f64,
 ) -> Tensor {
+    let (actions, log_prob) = sampled_actions(candidates, noise);
+    let q_min = critics
+        .min_q_chunked(&critics.state_part(obs), &actions, CHUNK_ROWS)
+        .view_as(&log_prob);
+    (q_min - log_prob * alpha).mean_dim(1, false, Kind::Float)
+}
+
+/// The `M` actions per candidate and state that `noise [C, M, B, A]` draws, as
+/// `[C · M, B, A]` for the critics, and their log-probabilities `[C, M, B]`.
+fn sampled_actions(candidates: &TanhGaussian, noise: &Tensor) -> (Tensor, Tensor) {
     let (c, m, b, a) = {
         let s = noise.size();
         (s[0], s[1], s[2], s[3])
@@ -126,11 +136,7 @@ fn raw_scores(
         log_std: candidates.log_std.unsqueeze(1),
     };
     let sample = per_sample.sample(noise);
-    let actions = sample.action.view([c * m, b, a]);
-    let q_min = critics
-        .min_q_chunked(&critics.state_part(obs), &actions, CHUNK_ROWS)
-        .view([c, m, b]);
-    (q_min - sample.log_prob * alpha).mean_dim(1, false, Kind::Float)
+    (sample.action.view([c * m, b, a]), sample.log_prob)
 }
 
 /// `mean_m mean_k Q_θk(s, a_m)`, `[C, B]`, with the actions [`scores`] draws from the same
@@ -143,19 +149,11 @@ pub fn mean_q(
     noise: &Tensor,
 ) -> Tensor {
     tch::no_grad(|| {
-        let (c, m, b, a) = {
-            let s = noise.size();
-            (s[0], s[1], s[2], s[3])
-        };
-        let per_sample = TanhGaussian {
-            mean: candidates.mean.unsqueeze(1),
-            log_std: candidates.log_std.unsqueeze(1),
-        };
-        let actions = per_sample.sample(noise).action.view([c * m, b, a]);
+        let (actions, log_prob) = sampled_actions(candidates, noise);
         critics
             .forward_shared(&critics.state_part(obs), &actions)
             .mean_dim(0, false, Kind::Float)
-            .view([c, m, b])
+            .view_as(&log_prob)
             .mean_dim(1, false, Kind::Float)
     })
 }
