@@ -116,7 +116,8 @@ pub enum SourcesCommand {
         target_critics: bool,
         /// Print one JSON object {run_dir, task, algorithm, env_step, alpha, target_critics,
         /// candidates, rollouts: [{policy, episodes, success_rate, mean_return, wins,
-        /// wins_until_success, advantage_over_target, q_over_target, one_step}]}.
+        /// wins_until_success, advantage_over_target, q_over_target, mean_q_over_target,
+        /// one_step}]}.
         #[arg(long)]
         json: bool,
     },

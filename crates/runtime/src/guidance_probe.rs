@@ -75,7 +75,6 @@ pub struct Rollout {
     pub q_over_target: BTreeMap<String, f64>,
     /// The same with the ensemble's mean instead of its minimum (eq. 8): where it differs
     /// from `q_over_target`, the members disagree more on one candidate's actions.
-    #[serde(default)]
     pub mean_q_over_target: BTreeMap<String, f64>,
     /// For a source, the critics against Monte-Carlo returns at states of its successful
     /// episodes (`None` for the target policy, or with no success or no states asked).
@@ -97,7 +96,6 @@ pub struct OneStep {
     /// states (the `q_over_target` of those states).
     pub critic_gap: f64,
     /// The same with the ensemble's mean Q instead of its minimum.
-    #[serde(default)]
     pub critic_mean_gap: f64,
     /// The share of those states at which the two gaps have the same sign.
     pub sign_agreement: f64,
