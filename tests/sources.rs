@@ -347,8 +347,34 @@ kind = "random"
     );
     assert!(
         rollouts[2]["one_step"].is_null(),
-        "the target policy is not checked"
+        "the target policy is checked per source instead"
     );
+    // At the target policy's own states every source is checked (3 states of each of the
+    // 2 episodes, fewer when an episode is shorter); following the script from there
+    // reaches the goal, the random source's zero action stands still: reward −distance.
+    let by_source = rollouts[2]["one_step_by_source"].as_object().unwrap();
+    assert_eq!(
+        by_source.keys().collect::<Vec<_>>(),
+        ["point-reach", "random"]
+    );
+    for check in by_source.values() {
+        let states = check["states"].as_u64().unwrap();
+        assert!((2..=6).contains(&states), "{check}");
+        assert!(check["return_gap"].as_f64().unwrap().is_finite(), "{check}");
+        assert!(check["critic_gap"].as_f64().unwrap().is_finite(), "{check}");
+    }
+    assert!(
+        by_source["point-reach"]["source_return"].as_f64().unwrap()
+            > by_source["random"]["source_return"].as_f64().unwrap(),
+        "{by_source:?}"
+    );
+    assert_eq!(
+        by_source["point-reach"]["target_return"], by_source["random"]["target_return"],
+        "one target policy throughout, at the same states"
+    );
+    for r in &rollouts[..2] {
+        assert!(r["one_step_by_source"].as_object().unwrap().is_empty(), "{r}");
+    }
     assert!(
         rollouts[1]["wins_until_success"]
             .as_object()

@@ -106,8 +106,9 @@ pub enum SourcesCommand {
         /// Seeds the episodes (every candidate sees the same goals) and eq. 6's samples.
         #[arg(long, default_value_t = 0)]
         seed: u64,
-        /// States of each successful source episode at which the critics' view of the
-        /// source's action is checked against Monte-Carlo returns (0: no check).
+        /// States of each successful source episode, and of each of the target policy's
+        /// episodes, at which the critics' view of a source's action is checked against
+        /// Monte-Carlo returns (0: no check).
         #[arg(long, default_value_t = 3)]
         one_step_states: usize,
         /// Score with the target critics (Polyak averages) instead of the critics the
@@ -117,7 +118,7 @@ pub enum SourcesCommand {
         /// Print one JSON object {run_dir, task, algorithm, env_step, alpha, target_critics,
         /// candidates, rollouts: [{policy, episodes, success_rate, mean_return, wins,
         /// wins_until_success, advantage_over_target, q_over_target, mean_q_over_target,
-        /// one_step}]}.
+        /// one_step, one_step_by_source}]}.
         #[arg(long)]
         json: bool,
     },

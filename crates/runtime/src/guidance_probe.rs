@@ -31,8 +31,9 @@ pub struct ProbeRequest {
     pub episodes: usize,
     /// Seeds the episodes' goals (each candidate sees the same ones) and eq. 6's samples.
     pub seed: u64,
-    /// States of each successful source episode at which the critics are checked against
-    /// Monte-Carlo returns ([`OneStep`]); 0 skips the check.
+    /// States of each successful source episode, and of each of the target policy's
+    /// episodes, at which the critics are checked against Monte-Carlo returns
+    /// ([`OneStep`]); 0 skips the check.
     pub one_step_states: usize,
     /// Score with the target critics Q_θ̄k instead of the critics the update's eq. 6 uses.
     pub target_critics: bool,
@@ -79,6 +80,11 @@ pub struct Rollout {
     /// For a source, the critics against Monte-Carlo returns at states of its successful
     /// episodes (`None` for the target policy, or with no success or no states asked).
     pub one_step: Option<OneStep>,
+    /// For the target policy, the same check of every source at states of the target
+    /// policy's own episodes (up to the first success, else to the end): the states the
+    /// agent's replay holds, where eq. 6's choice shapes the update (empty for a source,
+    /// or with no states asked).
+    pub one_step_by_source: BTreeMap<String, OneStep>,
 }
 
 /// What eq. 6 compares at a state, measured by Monte-Carlo instead of by the critics: the
@@ -86,7 +92,8 @@ pub struct Rollout {
 /// critics estimate Q^π_tar, so the first gap is what they should see; following the source
 /// throughout is what the source's behaviour is worth there, which no score of eq. 6
 /// contains. Returns are discounted with the run's γ, every action deterministic (`tanh`
-/// of the mean), from states `t` of a successful episode up to its first success.
+/// of the mean), from states `t` of a successful source episode up to its first success,
+/// or of a target policy's episode up to its first success or its end.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct OneStep {
     pub states: usize,
@@ -153,6 +160,8 @@ pub fn probe(req: &ProbeRequest) -> Result<Probe> {
     for actor in 0..candidates.len() {
         let mut acted = Acted::default();
         let mut checks = OneStepSums::default();
+        let mut checks_by_source: Vec<OneStepSums> =
+            (0..target).map(|_| OneStepSums::default()).collect();
         for e in 0..req.episodes as u64 {
             let seed = req.seed + e;
             let act = |agent: &mut Agent, who: usize, obs: &[f64]| match sources.get(who) {
@@ -168,25 +177,43 @@ pub fn probe(req: &ProbeRequest) -> Result<Probe> {
                 req.target_critics,
             )?;
             acted.add(&episode, &scores);
-            let Some(until) = episode.first_success.filter(|_| actor != target) else {
+            let mut from_t = |agent: &mut Agent, t: usize, first: usize, then: usize| {
+                agent.start_episode();
+                discounted_return(
+                    &mut env,
+                    seed,
+                    &episode.actions[..t],
+                    &episode.states[t],
+                    gamma,
+                    |k, obs| act(agent, if k == 0 { first } else { then }, obs),
+                )
+            };
+            if actor == target {
+                // Where the agent itself goes: would one source action there be worth more
+                // than the target policy's, and do the critics say so?
+                let until = episode.first_success.unwrap_or(episode.states.len() - 1);
+                for t in spread(until, req.one_step_states) {
+                    // The target policy throughout is the episode itself from t.
+                    let target_throughout = discounted(&episode.rewards[t..], gamma);
+                    for (source, sums) in checks_by_source.iter_mut().enumerate() {
+                        sums.add(
+                            from_t(&mut agent, t, source, target)? - target_throughout,
+                            scores.q[source][t] - scores.q[target][t],
+                            scores.q_mean[source][t] - scores.q_mean[target][t],
+                            from_t(&mut agent, t, source, source)?,
+                            target_throughout,
+                        );
+                    }
+                }
+                continue;
+            }
+            let Some(until) = episode.first_success else {
                 continue;
             };
             for t in spread(until, req.one_step_states) {
-                let prefix = &episode.actions[..t];
-                let mut from_t = |first: usize, then: usize| {
-                    agent.start_episode();
-                    discounted_return(
-                        &mut env,
-                        seed,
-                        prefix,
-                        &episode.states[t],
-                        gamma,
-                        |k, obs| act(&mut agent, if k == 0 { first } else { then }, obs),
-                    )
-                };
-                let target_throughout = from_t(target, target)?;
+                let target_throughout = from_t(&mut agent, t, target, target)?;
                 checks.add(
-                    from_t(actor, target)? - target_throughout,
+                    from_t(&mut agent, t, actor, target)? - target_throughout,
                     scores.q[actor][t] - scores.q[target][t],
                     scores.q_mean[actor][t] - scores.q_mean[target][t],
                     // The source throughout is the episode itself from t (replays are exact).
@@ -197,6 +224,11 @@ pub fn probe(req: &ProbeRequest) -> Result<Probe> {
         }
         let mut rollout = acted.summary(&candidates[actor], &candidates, req.episodes);
         rollout.one_step = checks.summary();
+        rollout.one_step_by_source = candidates
+            .iter()
+            .zip(&checks_by_source)
+            .filter_map(|(name, sums)| Some((name.clone(), sums.summary()?)))
+            .collect();
         rollouts.push(rollout);
     }
     Ok(Probe {
@@ -244,19 +276,26 @@ pub fn render(probe: &Probe) -> String {
             .join(" / ")
     };
     let mut checks = String::new();
+    let mut at_target = String::new();
+    let check_row = |name: &str, c: &OneStep| {
+        format!(
+            "| {} | {} | {:.2} | {:.2} | {:.2} | {:.2} | {:.0} | {:.0} |\n",
+            name,
+            c.states,
+            c.return_gap,
+            c.critic_gap,
+            c.critic_mean_gap,
+            c.sign_agreement,
+            c.source_return,
+            c.target_return
+        )
+    };
     for r in &probe.rollouts {
         if let Some(c) = &r.one_step {
-            checks += &format!(
-                "| {} | {} | {:.2} | {:.2} | {:.2} | {:.2} | {:.0} | {:.0} |\n",
-                r.policy,
-                c.states,
-                c.return_gap,
-                c.critic_gap,
-                c.critic_mean_gap,
-                c.sign_agreement,
-                c.source_return,
-                c.target_return
-            );
+            checks += &check_row(&r.policy, c);
+        }
+        for (source, c) in &r.one_step_by_source {
+            at_target += &check_row(source, c);
         }
         out += &format!(
             "| {} | {:.2} | {:.0} | {} | {} | {} | {} | {} |\n",
@@ -270,12 +309,19 @@ pub fn render(probe: &Probe) -> String {
             shares(&r.mean_q_over_target, 1),
         );
     }
+    let header = "| source | states | G(source's action, then target) − G(target) | critics' min Q − target's | mean Q − target's | same sign (min Q) | G(source throughout) | G(target throughout) |\n\
+                  | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |\n";
     if !checks.is_empty() {
         out += "\nAt states of each source's successful episodes (discounted Monte-Carlo returns G, \
-                deterministic actions):\n\n\
-                | source | states | G(source's action, then target) − G(target) | critics' min Q − target's | mean Q − target's | same sign (min Q) | G(source throughout) | G(target throughout) |\n\
-                | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |\n";
+                deterministic actions):\n\n";
+        out += header;
         out += &checks;
+    }
+    if !at_target.is_empty() {
+        out += "\nAt states of the target policy's own episodes (the same returns, from the states \
+                the agent reaches itself):\n\n";
+        out += header;
+        out += &at_target;
     }
     out
 }
@@ -491,6 +537,7 @@ impl Acted {
             q_over_target: mean_per_state(&self.q_advantage),
             mean_q_over_target: mean_per_state(&self.mean_q_advantage),
             one_step: None,
+            one_step_by_source: BTreeMap::new(),
         }
     }
 }
