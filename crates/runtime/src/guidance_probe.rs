@@ -294,8 +294,10 @@ pub fn render(probe: &Probe) -> String {
         if let Some(c) = &r.one_step {
             checks += &check_row(&r.policy, c);
         }
-        for (source, c) in &r.one_step_by_source {
-            at_target += &check_row(source, c);
+        for source in &probe.candidates {
+            if let Some(c) = r.one_step_by_source.get(source) {
+                at_target += &check_row(source, c);
+            }
         }
         out += &format!(
             "| {} | {:.2} | {:.0} | {} | {} | {} | {} | {} |\n",
