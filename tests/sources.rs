@@ -373,7 +373,10 @@ kind = "random"
         "one target policy throughout, at the same states"
     );
     for r in &rollouts[..2] {
-        assert!(r["one_step_by_source"].as_object().unwrap().is_empty(), "{r}");
+        assert!(
+            r["one_step_by_source"].as_object().unwrap().is_empty(),
+            "{r}"
+        );
     }
     assert!(
         rollouts[1]["wins_until_success"]
