@@ -12,7 +12,9 @@
 //! sources' outputs computed here ([`crate::multipolar`]), and ε is 0. For HAAR the
 //! behaviour role also holds each environment's option block ([`crate::haar`]): the option
 //! chosen at a block's first state acts until the block closes, and the block's steps are
-//! handed out for replay then ([`Behavior::record`]).
+//! handed out for replay then ([`Behavior::record`]). With `agent.guidance_hold = k > 1`
+//! (a departure) IOB's guidance choice is held likewise: the candidate eq. 6 picks when
+//! the coin comes up acts for k steps of that environment, or to its episode's end.
 
 use iob_config::{AgentConfig, Warmup};
 use rand::Rng;
@@ -69,6 +71,17 @@ pub struct Behavior {
     rng: ChaCha8Rng,
     /// HAAR's option block per environment (`None` for the other algorithms).
     blocks: Option<OptionBlocks>,
+    /// The guidance choice each environment still follows (`agent.guidance_hold > 1`).
+    holds: Vec<Option<Hold>>,
+}
+
+/// A guidance choice held over the next steps of one environment.
+#[derive(Debug, Clone, Copy)]
+struct Hold {
+    /// The candidate eq. 6 picked: a source's index, or `n` for the target policy.
+    candidate: usize,
+    /// Steps it still acts for.
+    left: u64,
 }
 
 impl Behavior {
@@ -91,6 +104,7 @@ impl Behavior {
                 .algorithm
                 .is_hierarchical()
                 .then(|| OptionBlocks::new(cfg.haar_interval)),
+            holds: Vec::new(),
         })
     }
 
@@ -98,6 +112,12 @@ impl Behavior {
     /// ready for replay: `t` itself, or for HAAR nothing until its option block closes,
     /// then the block's steps, each with its block ([`haar::BlockInfo`]) as `extra`.
     pub fn record(&mut self, env: usize, t: Transition) -> Result<Vec<Transition>> {
+        if t.terminated || t.truncated {
+            // A held guidance choice ends with its episode.
+            if let Some(hold) = self.holds.get_mut(env) {
+                *hold = None;
+            }
+        }
         match &mut self.blocks {
             None => Ok(vec![t]),
             Some(blocks) => blocks.record(env, t),
@@ -257,19 +277,68 @@ impl Behavior {
             }
             return Ok(out);
         }
-        // Algorithm 1 line 1: a coin per state, guidance with probability ε.
+        // Algorithm 1 line 1: a coin per state, guidance with probability ε. With
+        // `guidance_hold = k > 1` an environment still following a choice throws none, and
+        // the others throw it with probability ε / k (k = 1 is Algorithm 1 exactly).
         let epsilon = if guidance_active(cfg, sources.len(), env_step) {
             cfg.effective_epsilon()
         } else {
             0.0
         };
+        let hold = cfg.guidance_hold.max(1);
+        let holds = &mut self.holds;
+        if holds.len() < batch {
+            holds.resize(batch, None);
+        }
+        let held: Vec<(usize, usize)> = (0..batch)
+            .filter_map(|i| holds[i].map(|h| (i, h.candidate)))
+            .collect();
+        for &(i, _) in &held {
+            holds[i] = holds[i].filter(|h| h.left > 1).map(|h| Hold {
+                left: h.left - 1,
+                ..h
+            });
+        }
+        let mut is_held = vec![false; batch];
+        for &(i, _) in &held {
+            is_held[i] = true;
+        }
+        let coin = epsilon / hold as f64;
         let guided: Vec<bool> = (0..batch)
-            .map(|_| epsilon > 0.0 && rng.random::<f64>() < epsilon)
+            .map(|i| !is_held[i] && epsilon > 0.0 && rng.random::<f64>() < coin)
             .collect();
         let mut behaviour = TanhGaussian {
             mean: pi.mean.copy(),
             log_std: pi.log_std.copy(),
         };
+        // Held choices act again: a source's Gaussian at this state (the target policy's
+        // is already there).
+        let n_sources = sources.len();
+        let held_sources: Vec<(usize, usize)> = held
+            .iter()
+            .copied()
+            .filter(|&(_, c)| c < n_sources)
+            .collect();
+        for &(i, c) in &held {
+            out[i].guided = Some(c);
+        }
+        if !held_sources.is_empty() {
+            let rows: Vec<i64> = held_sources.iter().map(|&(i, _)| i as i64).collect();
+            let idx = Tensor::from_slice(&rows).to_device(device);
+            let gather = |v: &[Vec<f32>]| {
+                let data: Vec<f32> = held_sources
+                    .iter()
+                    .flat_map(|&(i, c)| v[i][c * a..(c + 1) * a].iter().copied())
+                    .collect();
+                Tensor::from_slice(&data)
+                    .view([rows.len() as i64, a as i64])
+                    .to_device(device)
+            };
+            let _ = behaviour.mean.index_copy_(0, &idx, &gather(&src_mean));
+            let _ = behaviour
+                .log_std
+                .index_copy_(0, &idx, &gather(&src_log_std));
+        }
         let rows: Vec<i64> = (0..batch as i64).filter(|&i| guided[i as usize]).collect();
         if !rows.is_empty() {
             let critics = critics.ok_or_else(|| {
@@ -308,6 +377,12 @@ impl Behavior {
             let choice: Vec<i64> = Vec::try_from(g.choice.to_device(Device::Cpu))?;
             for (j, &i) in rows.iter().enumerate() {
                 out[i as usize].guided = Some(choice[j] as usize);
+                if hold > 1 {
+                    holds[i as usize] = Some(Hold {
+                        candidate: choice[j] as usize,
+                        left: hold - 1,
+                    });
+                }
             }
             let _ = behaviour.mean.index_copy_(0, &idx, &g.policy.mean);
             let _ = behaviour.log_std.index_copy_(0, &idx, &g.policy.log_std);

@@ -521,3 +521,99 @@ fn a_sources_warmup_follows_one_source_per_block() {
     let acts = behavior.act(&obs, Mode::Explore, 1000).unwrap();
     assert!((z_stats(&acts, 0).1 - 1.0).abs() > 0.2);
 }
+
+#[test]
+fn a_held_guidance_choice_acts_for_k_steps_and_ends_with_its_episode() {
+    use iob_agent::{ScriptedSource, Transition};
+    let mut cfg = small_cfg(Algorithm::Iob);
+    cfg.random_steps = 0;
+    cfg.epsilon = 1.0;
+    cfg.guidance_hold = 5;
+    // Untrained critics: a large α makes eq. 6 prefer the sources, wider than the target
+    // policy's initial std e^-1.5, so that held source steps are many.
+    cfg.init_alpha = 10.0;
+    let sigma = 0.5;
+    let two_sources = || -> Vec<Box<dyn SourcePolicy>> {
+        // Small actions: near 0 the squashed Gaussians keep their width.
+        let toward = |o: &[f64]| common::oracle(o).iter().map(|v| 0.2 * v).collect();
+        let away = |o: &[f64]| common::oracle(o).iter().map(|v| -0.2 * v).collect();
+        vec![
+            Box::new(ScriptedSource::new("toward", 4, 2, sigma, 0.9, Box::new(toward)).unwrap()),
+            Box::new(ScriptedSource::new("away", 4, 2, sigma, 0.9, Box::new(away)).unwrap()),
+        ]
+    };
+    let learner = Learner::new(&cfg, 4, 2, two_sources(), 0).unwrap();
+    let mut behavior = BehaviorPolicy::new(&cfg, 4, 2, two_sources(), Device::Cpu, 3).unwrap();
+    behavior.load_weights(&learner.weights().unwrap()).unwrap();
+
+    // Three environments; environment 1's episodes end every 7 steps, the others' never.
+    let (envs, steps) = (3, 600);
+    let (mut left, mut held) = (vec![0u64; envs], vec![0usize; envs]);
+    let (mut guided, mut after_end, mut guided_after_end) = (0usize, 0usize, 0usize);
+    let mut z = Vec::new();
+    for t in 0..steps {
+        let obs = random_obs(envs, 1000 + t as u64);
+        let acts = behavior.act(&obs, Mode::Explore, t as u64).unwrap();
+        for (i, act) in acts.iter().enumerate() {
+            if left[i] > 0 {
+                assert_eq!(
+                    act.guided,
+                    Some(held[i]),
+                    "env {i} step {t}: the held choice lapsed"
+                );
+                left[i] -= 1;
+            } else if let Some(c) = act.guided {
+                (left[i], held[i]) = (4, c);
+            }
+            if i == 1 && t > 0 && (t - 1) % 7 == 6 {
+                after_end += 1;
+                guided_after_end += usize::from(act.guided.is_some());
+            }
+            guided += usize::from(act.guided.is_some());
+            if let Some(c) = act.guided.filter(|&c| c < 2) {
+                // A source acted: its own Gaussian at this state.
+                for d in 0..2 {
+                    let u = act.action[d].clamp(-0.999_999, 0.999_999).atanh();
+                    z.push((u - act.source_mean[c * 2 + d] as f64) / sigma);
+                }
+            }
+            let end = i == 1 && t % 7 == 6;
+            let step = Transition {
+                obs: obs[i].clone(),
+                action: act.action.clone(),
+                reward: 0.0,
+                next_obs: obs[i].clone(),
+                terminated: end,
+                truncated: false,
+                source_mean: act.source_mean.clone(),
+                source_log_std: act.source_log_std.clone(),
+                extra: Vec::new(),
+            };
+            assert_eq!(behavior.record(i, step).unwrap().len(), 1);
+            if end {
+                left[i] = 0;
+            }
+        }
+    }
+    let share = guided as f64 / (envs * steps) as f64;
+    // Free steps wait a geometric time (coin ε / k = 0.2, mean 5, the last one picks),
+    // then 4 held ones: 5 / 9 of the steps are guided.
+    assert!(
+        (share - 5.0 / 9.0).abs() < 0.06,
+        "guided share {share}, expected about 0.556"
+    );
+    let mean = z.iter().sum::<f64>() / z.len() as f64;
+    let sd = (z.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / z.len() as f64).sqrt();
+    assert!(
+        z.len() > 400 && mean.abs() < 0.1 && (sd - 1.0).abs() < 0.1,
+        "held sources must act with their own Gaussian: {} draws, z mean {mean}, sd {sd}",
+        z.len()
+    );
+    // An episode's end drops the hold: the next step is guided only on a fresh coin (0.2);
+    // a hold that outlived its episode would make it guided most of the time.
+    let rate = guided_after_end as f64 / after_end as f64;
+    assert!(
+        after_end > 50 && rate < 0.4,
+        "after {after_end} episode ends, {rate} of next steps guided"
+    );
+}

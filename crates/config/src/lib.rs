@@ -317,6 +317,12 @@ pub struct AgentConfig {
     pub beta_cap: f64,
     /// Probability ε that Behavior-π acts from the guidance policy (Algorithm 1).
     pub epsilon: f64,
+    /// Environment steps the guidance policy chosen at a state acts for (IOB's Behavior-π).
+    /// 1 is Algorithm 1: a coin and eq. 6 at every state. k > 1 is a departure: when the
+    /// coin (probability ε / k, so that about the same share of steps is guided) comes up,
+    /// the candidate eq. 6 picks there acts for k steps, or to the episode's end, before
+    /// the next coin, so that a source's multi-step behaviour reaches replay.
+    pub guidance_hold: u64,
     /// Actions sampled per candidate to estimate eq. 6.
     pub guidance_samples: usize,
     /// Environment steps before guidance is used (the paper: 0.25M).
@@ -386,6 +392,7 @@ impl Default for AgentConfig {
             beta_mode: BetaMode::Advantage,
             beta_cap: 3e-3,
             epsilon: 0.2,
+            guidance_hold: 1,
             guidance_samples: 5,
             guidance_start: 250_000,
             guidance_precision: GuidancePrecision::Fp32,

@@ -284,6 +284,19 @@ impl AgentConfig {
         )?;
         in_unit_interval(self.epsilon, "agent.epsilon", false)?;
         check(
+            self.guidance_hold >= 1,
+            "agent.guidance_hold",
+            "must be at least 1 (1 is Algorithm 1: a new guidance choice at every state)",
+        )?;
+        check(
+            self.guidance_hold == 1 || self.algorithm == crate::Algorithm::Iob,
+            "agent.guidance_hold",
+            format!(
+                "only IOB's Behavior-π acts from the guidance policy; {:?} does not (remove the key or set it to 1)",
+                self.algorithm
+            ),
+        )?;
+        check(
             self.guidance_samples >= 1,
             "agent.guidance_samples",
             "must be at least 1",
@@ -417,6 +430,22 @@ mod tests {
         ))
         .unwrap();
         assert_eq!(c.agent.td_target_precision, GuidancePrecision::Auto);
+    }
+
+    #[test]
+    fn guidance_hold_is_refused_below_one_and_outside_iob() {
+        let c = parse(&format!("{SOURCES}[agent]\nguidance_hold = 10\n")).unwrap();
+        assert_eq!(c.agent.guidance_hold, 10);
+        let err = parse(&format!("{SOURCES}[agent]\nguidance_hold = 0\n")).unwrap_err();
+        assert!(err.contains("`agent.guidance_hold`"), "{err}");
+        let err = parse(&format!(
+            "{SOURCES}[agent]\nalgorithm = \"cup\"\nguidance_hold = 10\n"
+        ))
+        .unwrap_err();
+        assert!(
+            err.contains("`agent.guidance_hold`") && err.contains("Cup"),
+            "{err}"
+        );
     }
 
     #[test]
