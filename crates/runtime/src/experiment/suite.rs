@@ -25,6 +25,10 @@ struct SuiteSection {
     out_dir: PathBuf,
     targets: Vec<String>,
     seeds: Vec<u64>,
+    /// Run-config keys set over the base for every method (before the methods' own), so
+    /// that a suite can change the base, a budget say, without a copy of it.
+    #[serde(default)]
+    config: toml::Table,
 }
 
 #[derive(Debug, Deserialize)]
@@ -53,6 +57,7 @@ pub struct Suite {
     pub name: String,
     /// The base config file (resolved against the suite file's folder).
     pub base_path: PathBuf,
+    /// The base config with the suite's `[suite.config]` merged over it.
     pub base: toml::Table,
     pub out_dir: PathBuf,
     pub targets: Vec<String>,
@@ -106,6 +111,20 @@ impl Suite {
         if let Some(dup) = first_duplicate(&names) {
             return Err(err("methods.name", format!("{dup:?} is used twice")));
         }
+        let grid_key_set = |config: &toml::Table| {
+            GRID_KEYS.iter().find(|(table, key)| {
+                config
+                    .get(*table)
+                    .and_then(|t| t.as_table())
+                    .is_some_and(|t| t.contains_key(*key))
+            })
+        };
+        if let Some((table, key)) = grid_key_set(&suite.config) {
+            return Err(err(
+                &format!("suite.config.{table}.{key}"),
+                "is set by the grid for every run (targets, seeds and run names); remove it".into(),
+            ));
+        }
         let mut resolved = Vec::with_capacity(methods.len());
         for (i, method) in methods.into_iter().enumerate() {
             ensure!(
@@ -115,19 +134,12 @@ impl Suite {
                     format!("{:?} cannot be a folder name", method.name)
                 )
             );
-            for (table, key) in GRID_KEYS {
-                let set = method
-                    .config
-                    .get(*table)
-                    .and_then(|t| t.as_table())
-                    .is_some_and(|t| t.contains_key(*key));
-                ensure!(
-                    !set,
-                    err(
-                        &format!("methods[{i}].config.{table}.{key}"),
-                        "is set by the grid for every run (targets, seeds and run names); remove it".into()
-                    )
-                );
+            if let Some((table, key)) = grid_key_set(&method.config) {
+                return Err(err(
+                    &format!("methods[{i}].config.{table}.{key}"),
+                    "is set by the grid for every run (targets, seeds and run names); remove it"
+                        .into(),
+                ));
             }
             let targets = match method.targets {
                 None => suite.targets.clone(),
@@ -154,7 +166,8 @@ impl Suite {
                 config: method.config,
             });
         }
-        let (base_path, base) = read_base_config(path, &suite.base)?;
+        let (base_path, mut base) = read_base_config(path, &suite.base)?;
+        deep_merge(&mut base, &suite.config);
         Ok(Self {
             path: path.to_owned(),
             name: suite.name,
@@ -175,7 +188,8 @@ impl Suite {
             .join(format!("seed-{seed}"))
     }
 
-    /// The run config of one cell: base, deep-merged with the method's keys, then the
+    /// The run config of one cell: base (with the suite's keys), deep-merged with the
+    /// method's keys, then the
     /// target, seed and run name; parsed and validated.
     pub fn resolve(&self, method: &Method, target: &str, seed: u64) -> Result<RunConfig> {
         let mut table = self.base.clone();
@@ -218,8 +232,6 @@ pub fn run_name(suite: &str, target: &str, method: &str, seed: u64) -> String {
     format!("{suite}-{target}-{method}-s{seed}")
 }
 
-/// Merges `over` into `base`: tables merge key by key (recursively); arrays and scalars
-/// replace what was there.
 /// The base run config a suite file names (`suite.base`, relative to the suite's folder):
 /// its path and its TOML table, for the methods' overrides to merge into.
 pub fn read_base_config(suite_path: &Path, base: &Path) -> Result<(PathBuf, toml::Table)> {
@@ -236,6 +248,8 @@ pub fn read_base_config(suite_path: &Path, base: &Path) -> Result<(PathBuf, toml
     Ok((base_path, table))
 }
 
+/// Merges `over` into `base`: tables merge key by key (recursively); arrays and scalars
+/// replace what was there.
 pub fn deep_merge(base: &mut toml::Table, over: &toml::Table) {
     for (key, value) in over {
         match (base.get_mut(key), value) {
@@ -289,5 +303,44 @@ mod tests {
              beta = 30.0\nepsilon = 0.5\n[env]\ntask = \"t\"\n",
         );
         assert_eq!(base, expected);
+    }
+
+    fn suite_in(dir: &Path, suite_section_extra: &str) -> Result<Suite> {
+        fs::write(
+            dir.join("base.toml"),
+            "[run]\ntotal_env_steps = 25_000\neval_every = 1_000\n[agent]\nalgorithm = \"sac\"\n",
+        )
+        .unwrap();
+        let path = dir.join("suite.toml");
+        fs::write(
+            &path,
+            format!(
+                "[suite]\nname = \"s\"\nbase = \"base.toml\"\nout_dir = \"out\"\n\
+                 targets = [\"point-reach\"]\nseeds = [1]\n{suite_section_extra}\n\
+                 [[methods]]\nname = \"sac\"\n[methods.config]\nagent = {{ algorithm = \"sac\" }}\n\
+                 sources = []\n"
+            ),
+        )
+        .unwrap();
+        Suite::load(&path)
+    }
+
+    #[test]
+    fn suite_config_sets_keys_over_the_base_for_every_method() {
+        let dir = tempfile::tempdir().unwrap();
+        let plain = suite_in(dir.path(), "").unwrap();
+        let method = plain.methods[0].clone();
+        let run = plain.resolve(&method, "point-reach", 1).unwrap();
+        assert_eq!(run.run.total_env_steps, 25_000);
+        let longer =
+            suite_in(dir.path(), "[suite.config.run]\ntotal_env_steps = 50_000\n").unwrap();
+        let run = longer.resolve(&method, "point-reach", 1).unwrap();
+        assert_eq!(run.run.total_env_steps, 50_000);
+        assert_eq!(run.run.eval_every, 1_000, "the rest of the base stays");
+        let err = suite_in(dir.path(), "[suite.config.run]\nseed = 3\n").unwrap_err();
+        assert!(
+            format!("{err:#}").contains("`suite.config.run.seed`"),
+            "{err:#}"
+        );
     }
 }
