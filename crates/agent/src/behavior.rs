@@ -290,22 +290,21 @@ impl Behavior {
         if holds.len() < batch {
             holds.resize(batch, None);
         }
-        let held: Vec<(usize, usize)> = (0..batch)
-            .filter_map(|i| holds[i].map(|h| (i, h.candidate)))
+        // The candidate each environment still follows at this step; its hold counts down.
+        let held: Vec<Option<usize>> = holds[..batch]
+            .iter_mut()
+            .map(|h| {
+                let candidate = h.map(|h| h.candidate);
+                *h = h.filter(|h| h.left > 1).map(|h| Hold {
+                    left: h.left - 1,
+                    ..h
+                });
+                candidate
+            })
             .collect();
-        for &(i, _) in &held {
-            holds[i] = holds[i].filter(|h| h.left > 1).map(|h| Hold {
-                left: h.left - 1,
-                ..h
-            });
-        }
-        let mut is_held = vec![false; batch];
-        for &(i, _) in &held {
-            is_held[i] = true;
-        }
         let coin = epsilon / hold as f64;
         let guided: Vec<bool> = (0..batch)
-            .map(|i| !is_held[i] && epsilon > 0.0 && rng.random::<f64>() < coin)
+            .map(|i| held[i].is_none() && epsilon > 0.0 && rng.random::<f64>() < coin)
             .collect();
         let mut behaviour = TanhGaussian {
             mean: pi.mean.copy(),
@@ -314,13 +313,14 @@ impl Behavior {
         // Held choices act again: a source's Gaussian at this state (the target policy's
         // is already there).
         let n_sources = sources.len();
-        let held_sources: Vec<(usize, usize)> = held
-            .iter()
-            .copied()
-            .filter(|&(_, c)| c < n_sources)
-            .collect();
-        for &(i, c) in &held {
-            out[i].guided = Some(c);
+        let mut held_sources: Vec<(usize, usize)> = Vec::new();
+        for (i, &candidate) in held.iter().enumerate() {
+            if let Some(c) = candidate {
+                out[i].guided = Some(c);
+                if c < n_sources {
+                    held_sources.push((i, c));
+                }
+            }
         }
         if !held_sources.is_empty() {
             let rows: Vec<i64> = held_sources.iter().map(|&(i, _)| i as i64).collect();

@@ -189,8 +189,7 @@ impl Suite {
     }
 
     /// The run config of one cell: base (with the suite's keys), deep-merged with the
-    /// method's keys, then the
-    /// target, seed and run name; parsed and validated.
+    /// method's keys, then the target, seed and run name; parsed and validated.
     pub fn resolve(&self, method: &Method, target: &str, seed: u64) -> Result<RunConfig> {
         let mut table = self.base.clone();
         deep_merge(&mut table, &method.config);
