@@ -40,6 +40,17 @@ pub fn candidate_columns(behavior: &Behavior, algorithm: Algorithm) -> Vec<Strin
     }
 }
 
+/// CSV column names of Behavior-π's choices: the share of env steps each guidance candidate
+/// acted (`behavior_<source>`, then `behavior_target`), beside `behavior_guided_fraction`,
+/// their sum. Figure 5 counts the states eq. 6 gave to each candidate in the actor's
+/// minibatch; these count the steps each one took, which is what reached the replay.
+pub fn behavior_columns(candidate_columns: &[String]) -> Vec<String> {
+    candidate_columns
+        .iter()
+        .map(|c| format!("behavior_{}", c.trim_start_matches("guidance_")))
+        .collect()
+}
+
 /// CSV column names of HAAR's options: π_h's mean probability of each source (`row` adds
 /// `high_alpha` after them); empty for the other algorithms.
 pub fn option_columns(behavior: &Behavior, algorithm: Algorithm) -> Vec<String> {
@@ -112,6 +123,8 @@ pub struct MetricsWindow {
     /// single-process trainer sees the latter (actors keep their own count).
     pub env_steps: u64,
     pub guided: u64,
+    /// Of the guided steps, those of each candidate (sources, then target).
+    guided_by: Vec<u64>,
     critic_loss: f64,
     actor_loss: f64,
     kl: f64,
@@ -144,6 +157,19 @@ impl MetricsWindow {
         Self {
             value_columns: algorithm.rolls_out_sources(),
             ..Self::default()
+        }
+    }
+
+    /// One env step of the single-process trainer, with the candidate Behavior-π acted from
+    /// (`None`: the target policy's own action).
+    pub fn record_step(&mut self, guided: Option<usize>) {
+        self.env_steps += 1;
+        if let Some(c) = guided {
+            self.guided += 1;
+            if self.guided_by.len() <= c {
+                self.guided_by.resize(c + 1, 0);
+            }
+            self.guided_by[c] += 1;
         }
     }
 
@@ -193,8 +219,9 @@ impl MetricsWindow {
     }
 
     /// One `updates.csv` row. `names` are the guidance columns ([`candidate_columns`]),
-    /// `options` HAAR's ([`option_columns`]); `behavior_guided` adds the Behavior-π column,
-    /// which only a process that acts can fill.
+    /// `options` HAAR's ([`option_columns`]); `behavior` adds the Behavior-π columns
+    /// ([`behavior_columns`] after `behavior_guided_fraction`), which only a process that
+    /// acts can fill (`None` for the distributed learner).
     pub fn row<'a>(
         &self,
         t: u64,
@@ -202,7 +229,7 @@ impl MetricsWindow {
         steps_per_sec: f64,
         names: &'a [String],
         options: &'a [String],
-        behavior_guided: bool,
+        behavior: Option<&'a [String]>,
     ) -> Vec<(&'a str, f64)> {
         let n = self.updates.max(1) as f64;
         let mut row = vec![
@@ -218,11 +245,13 @@ impl MetricsWindow {
             ("q_min", self.q_min / n),
             ("q_max", self.q_max / n),
         ];
-        if behavior_guided {
-            row.push((
-                "behavior_guided_fraction",
-                self.guided as f64 / self.env_steps.max(1) as f64,
-            ));
+        if let Some(columns) = behavior {
+            let steps = self.env_steps.max(1) as f64;
+            row.push(("behavior_guided_fraction", self.guided as f64 / steps));
+            for (c, name) in columns.iter().enumerate() {
+                let guided = self.guided_by.get(c).copied().unwrap_or(0);
+                row.push((name.as_str(), guided as f64 / steps));
+            }
         }
         if self.value_columns {
             // MAMBA: how well V^k fit their returns, and the f^max the critics bootstrap from

@@ -259,10 +259,14 @@ fn truncate_csv_after(path: &Path, env_step: u64) -> Result<()> {
 
 /// Append-only CSV of one kind of record; the header comes from the first row's keys and
 /// every later row must have the same keys. Flushed after each row so a crash loses nothing.
+/// A run resumed by a build that logs more columns keeps its file's header: the new
+/// columns go to TensorBoard only (with a warning), so the CSV stays one table.
 pub struct CsvLog {
     path: PathBuf,
     out: BufWriter<File>,
     columns: Option<Vec<String>>,
+    /// Whether the warning about columns left out of the file's header was given.
+    warned_extra: bool,
     /// The CSV's name and the event file its rows are mirrored to ([`RunDir::metrics_log`]).
     mirror: Option<(String, SharedEvents)>,
 }
@@ -283,29 +287,60 @@ impl CsvLog {
             path,
             out: BufWriter::new(file),
             columns: existing_header,
+            warned_extra: false,
             mirror: None,
         })
     }
 
     /// Appends one row of `(column, value)` pairs.
     pub fn write(&mut self, row: &[(&str, f64)]) -> Result<()> {
-        match &self.columns {
+        let values: Vec<String> = match &self.columns {
             None => {
                 let header: Vec<String> = row.iter().map(|(k, _)| (*k).to_owned()).collect();
                 writeln!(self.out, "{}", header.join(","))?;
                 self.columns = Some(header);
+                row.iter().map(|(_, v)| format_value(*v)).collect()
+            }
+            Some(columns)
+                if columns.len() == row.len()
+                    && columns.iter().zip(row).all(|(c, (k, _))| c == k) =>
+            {
+                row.iter().map(|(_, v)| format_value(*v)).collect()
             }
             Some(columns) => {
-                let same =
-                    columns.len() == row.len() && columns.iter().zip(row).all(|(c, (k, _))| c == k);
-                anyhow::ensure!(
-                    same,
-                    "metrics row for {} has columns that differ from its header",
-                    self.path.display()
-                );
+                // The file's header, in its order; a column it has and the row lacks is an
+                // error (the run's records would change meaning), extra ones are left out.
+                let values = columns
+                    .iter()
+                    .map(|c| {
+                        row.iter()
+                            .find(|(k, _)| k == c)
+                            .map(|(_, v)| format_value(*v))
+                            .with_context(|| {
+                                format!(
+                                    "metrics row for {} has no column {c:?} of its header; \
+                                     resume the run with the build that wrote it",
+                                    self.path.display()
+                                )
+                            })
+                    })
+                    .collect::<Result<Vec<_>>>()?;
+                if !self.warned_extra {
+                    self.warned_extra = true;
+                    let extra: Vec<&str> = row
+                        .iter()
+                        .map(|(k, _)| *k)
+                        .filter(|k| !columns.iter().any(|c| c == k))
+                        .collect();
+                    tracing::warn!(
+                        path = %self.path.display(),
+                        columns = extra.join(","),
+                        "the file's header predates these columns: they go to TensorBoard only"
+                    );
+                }
+                values
             }
-        }
-        let values: Vec<String> = row.iter().map(|(_, v)| format_value(*v)).collect();
+        };
         writeln!(self.out, "{}", values.join(","))?;
         self.out
             .flush()
@@ -357,7 +392,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn csv_log_appends_with_one_header_and_refuses_other_columns() {
+    fn csv_log_appends_with_one_header_and_refuses_missing_columns() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("m.csv");
         {
@@ -366,10 +401,14 @@ mod tests {
         }
         let mut log = CsvLog::open(path.clone()).unwrap();
         log.write(&[("step", 2.0), ("loss", 0.25)]).unwrap();
-        assert!(log.write(&[("step", 3.0)]).is_err());
+        let missing = log.write(&[("step", 3.0)]).unwrap_err();
+        assert!(format!("{missing:#}").contains("\"loss\""), "{missing:#}");
+        // A later build's extra column (resuming an older run) stays out of the header.
+        log.write(&[("step", 4.0), ("new", 9.0), ("loss", 0.125)])
+            .unwrap();
         assert_eq!(
             fs::read_to_string(&path).unwrap(),
-            "step,loss\n1,0.5\n2,0.25\n"
+            "step,loss\n1,0.5\n2,0.25\n4,0.125\n"
         );
     }
 

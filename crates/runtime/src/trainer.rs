@@ -26,8 +26,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::envs::{make_run_env, make_sources};
 use crate::metrics::{
-    EvalRecord, MetricsWindow, boundary_seed, candidate_columns, next_multiple, option_columns,
-    progress_bar,
+    EvalRecord, MetricsWindow, behavior_columns, boundary_seed, candidate_columns, next_multiple,
+    option_columns, progress_bar,
 };
 use crate::run_dir::{CsvLog, RunDir, read_checkpoint_state};
 use crate::run_end::Resumable;
@@ -109,6 +109,8 @@ struct Trainer {
     episode_success: Vec<bool>,
     /// CSV column per guidance candidate (Figure 5); empty for SAC.
     candidate_names: Vec<String>,
+    /// The share of env steps Behavior-π took from each candidate (empty for SAC).
+    behavior_names: Vec<String>,
     /// HAAR's high-level columns of `updates.csv` (empty for the other algorithms).
     option_names: Vec<String>,
     /// MAMBA's roll-in/roll-out episodes (`None` for the other algorithms): the sources act
@@ -166,6 +168,7 @@ impl Trainer {
         let end = RunEnd::new(&config, &run, make_run_env(&config)?, TRAINER_STATE)?;
         let candidate_names = candidate_columns(&behavior, cfg.algorithm);
         let option_names = option_columns(&behavior, cfg.algorithm);
+        let behavior_names = behavior_columns(&candidate_names);
         let curve = match &config.continual {
             Some(c) if c.curve_episodes > 0 => Some(SequenceCurve::new(&config, c, &run)?),
             _ => None,
@@ -184,6 +187,7 @@ impl Trainer {
             end,
             state,
             candidate_names,
+            behavior_names,
             option_names,
             rollouts,
         })
@@ -250,7 +254,7 @@ impl Trainer {
                     (t - start_steps) as f64 / elapsed,
                     &self.candidate_names,
                     &self.option_names,
-                    true,
+                    Some(&self.behavior_names),
                 ))?;
                 window = MetricsWindow::new(cfg.agent.algorithm);
             }
@@ -346,8 +350,7 @@ impl Trainer {
         let actions: Vec<Vec<f64>> = acts.iter().map(|a| a.action.clone()).collect();
         let steps = self.envs.step(&actions)?;
         for (i, ((act, step), obs)) in acts.into_iter().zip(steps).zip(obs).enumerate() {
-            window.guided += act.guided.is_some() as u64;
-            window.env_steps += 1;
+            window.record_step(act.guided);
             let s = step.step;
             self.episode_steps[i] += 1;
             self.episode_return[i] += s.reward;

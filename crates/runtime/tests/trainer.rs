@@ -68,6 +68,30 @@ fn a_run_folder_holds_config_metrics_checkpoint_actor_and_summary() {
         "{header}"
     );
     assert_eq!(updates.lines().count(), 1 + 6, "one row per 100 steps");
+    // Behavior-π's per-candidate shares sum to its guided fraction, row by row, and some
+    // steps were guided once guidance began (ε = 0.2 over 200 steps per window of 2 envs).
+    let columns: Vec<&str> = header.split(',').collect();
+    let at = |name: &str| {
+        columns
+            .iter()
+            .position(|c| *c == name)
+            .unwrap_or_else(|| panic!("{name} missing from {header}"))
+    };
+    let (fraction, by_source, by_target) = (
+        at("behavior_guided_fraction"),
+        at("behavior_point-reach"),
+        at("behavior_target"),
+    );
+    let mut guided = 0.0;
+    for line in updates.lines().skip(1) {
+        let v: Vec<f64> = line.split(',').map(|x| x.parse().unwrap()).collect();
+        assert!(
+            (v[by_source] + v[by_target] - v[fraction]).abs() < 1e-9,
+            "{line}"
+        );
+        guided += v[fraction];
+    }
+    assert!(guided > 0.0, "{updates}");
     // 600 steps / 50-step episodes * 2 envs... = 12 episodes, each logged once.
     let episodes = std::fs::read_to_string(out.join("episodes.csv")).unwrap();
     assert_eq!(episodes.lines().count(), 1 + 12);

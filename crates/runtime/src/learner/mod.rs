@@ -646,7 +646,7 @@ impl Learner {
                 (t - start_steps) as f64 / elapsed,
                 &self.candidate_names,
                 &self.option_names,
-                false,
+                None,
             );
             logs.updates.write(&row)?;
             logs.window = MetricsWindow::new(self.config.agent.algorithm);
