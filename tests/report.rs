@@ -169,6 +169,35 @@ fn report_json_has_forward_transfer_with_intervals() {
 }
 
 #[test]
+fn report_reads_only_the_selected_seeds_and_methods() {
+    let dir = tempfile::tempdir().unwrap();
+    write_runs(dir.path());
+    let root = dir.path().as_os_str();
+    // Seeds 1-2: push-v3 sac (0 + 0.2 + 0.4) / 3 and 0.3, iob 0.6 and 0.65; the unfinished
+    // seed 4 is not selected, so not left out either.
+    let json = report_json(&[
+        root,
+        "--seed".as_ref(),
+        "1".as_ref(),
+        "--seed".as_ref(),
+        "2".as_ref(),
+    ]);
+    let push = &json["tasks"]["push-v3"];
+    assert_eq!(push["sac"]["seeds"], 2, "{push}");
+    assert_eq!(push["iob"]["seeds"], 2, "{push}");
+    assert!(close(&push["sac"]["auc"], 0.25), "{push}");
+    assert!(close(&push["iob"]["auc"], 0.625), "{push}");
+    assert!(json["left_out"].as_array().unwrap().is_empty(), "{json}");
+    // A method list keeps the reference: FT is still defined.
+    let json = report_json(&[root, "--method".as_ref(), "iob".as_ref()]);
+    assert!(close(&json["tasks"]["push-v3"]["iob"]["ft"], 0.5), "{json}");
+    assert_eq!(json["tasks"]["push-v3"]["sac"]["seeds"], 3, "{json}");
+    let json = report_json(&[root, "--method".as_ref(), "sac".as_ref()]);
+    assert!(json["tasks"]["push-v3"].get("iob").is_none(), "{json}");
+    assert!(json["average"].as_object().unwrap().is_empty(), "{json}");
+}
+
+#[test]
 fn report_writes_markdown_and_figures() {
     let dir = tempfile::tempdir().unwrap();
     write_runs(dir.path());

@@ -23,11 +23,27 @@ pub struct ReportArgs {
     /// single-task SAC runs of each task's budget [default: DIR/reference]
     #[arg(long, value_name = "DIR")]
     reference_dir: Option<PathBuf>,
+    /// Only the runs of this seed (repeatable), e.g. the seeds every compared arm has
+    #[arg(long = "seed", value_name = "N")]
+    seeds: Vec<u64>,
+    /// Only the runs of this method (repeatable); the reference method's are always read
+    #[arg(long = "method", value_name = "M")]
+    methods: Vec<String>,
 }
 
 pub fn run(args: ReportArgs) -> Result<()> {
     let out = args.out.unwrap_or_else(|| args.dir.join("report"));
+    let selection = iob_report::Selection {
+        seeds: args.seeds,
+        methods: args.methods,
+    };
     if iob_report::is_continual(&args.dir) {
+        anyhow::ensure!(
+            selection.seeds.is_empty() && selection.methods.is_empty(),
+            "--seed and --method select runs of a grid; {} is a continual results folder, \
+             whose report reads every chain",
+            args.dir.display()
+        );
         // A continual results folder: success, forgetting and FT per method (Table 3), and
         // the average success through the sequence (Figure 9).
         let report = iob_report::analyse_continual(&args.dir, args.reference_dir.as_deref())?;
@@ -50,6 +66,7 @@ pub fn run(args: ReportArgs) -> Result<()> {
         &args.reference,
         Some(&out),
         args.reference_dir.as_deref(),
+        &selection,
     )?;
     for warning in report.warnings() {
         eprintln!("warning: {warning}");

@@ -44,15 +44,35 @@ pub struct Report {
     pub summary: Summary,
 }
 
+/// Which runs a report reads: only these seeds and methods when the lists are not empty
+/// (the reference method is always read), so that arms with different seed counts can be
+/// compared on the seeds they share.
+#[derive(Debug, Clone, Default)]
+pub struct Selection {
+    pub seeds: Vec<u64>,
+    pub methods: Vec<String>,
+}
+
+impl Selection {
+    fn keeps(&self, run: &Run, reference: &str) -> bool {
+        (self.seeds.is_empty() || self.seeds.contains(&run.seed))
+            && (self.methods.is_empty()
+                || run.method == reference
+                || self.methods.contains(&run.method))
+    }
+}
+
 /// Reads every run under `root` (except under `skip`, the report's own output folder) and
 /// computes the report's numbers against the `reference` method. With `reference_root`,
 /// the reference method's runs are read from there instead (for the tasks that `root`
-/// has), so that a variant's folder is compared with the SAC runs of another grid.
+/// has), so that a variant's folder is compared with the SAC runs of another grid. Runs
+/// outside `selection` are not read (nor listed as left out).
 pub fn analyse(
     root: &Path,
     reference: &str,
     skip: Option<&Path>,
     reference_root: Option<&Path>,
+    selection: &Selection,
 ) -> Result<Report> {
     let found = runs::discover(root, skip)?;
     let mut left_out = found.unreadable;
@@ -71,6 +91,7 @@ pub fn analyse(
                 .filter(|r| r.method == reference && tasks.contains(&r.task)),
         );
     }
+    all.retain(|run| selection.keeps(run, reference));
     let mut groups = Groups::new();
     for run in all {
         match &run.unfinished {
