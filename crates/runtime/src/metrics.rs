@@ -26,29 +26,31 @@ pub fn crossed(before: u64, after: u64, every: u64) -> bool {
     every > 0 && after / every > before / every
 }
 
-/// CSV column names of the guidance candidates (Figure 5): the sources, then the target
-/// policy; empty for SAC.
-pub fn candidate_columns(behavior: &Behavior, algorithm: Algorithm) -> Vec<String> {
+/// The guidance candidates' names, `prefix` first: the sources, then the target policy;
+/// empty for SAC, and for MULTIPOLAR, which has sources but no eq. 6 guidance.
+fn candidate_names(behavior: &Behavior, algorithm: Algorithm, prefix: &str) -> Vec<String> {
     match behavior.source_names() {
-        // MULTIPOLAR has sources but no eq. 6 guidance to report.
         names if names.is_empty() || !algorithm.uses_guidance() => Vec::new(),
         names => names
             .into_iter()
             .chain(["target".to_owned()])
-            .map(|n| format!("guidance_{n}"))
+            .map(|n| format!("{prefix}{n}"))
             .collect(),
     }
+}
+
+/// CSV column names of the guidance candidates (Figure 5): `guidance_<source>`, then
+/// `guidance_target`.
+pub fn candidate_columns(behavior: &Behavior, algorithm: Algorithm) -> Vec<String> {
+    candidate_names(behavior, algorithm, "guidance_")
 }
 
 /// CSV column names of Behavior-π's choices: the share of env steps each guidance candidate
 /// acted (`behavior_<source>`, then `behavior_target`), beside `behavior_guided_fraction`,
 /// their sum. Figure 5 counts the states eq. 6 gave to each candidate in the actor's
 /// minibatch; these count the steps each one took, which is what reached the replay.
-pub fn behavior_columns(candidate_columns: &[String]) -> Vec<String> {
-    candidate_columns
-        .iter()
-        .map(|c| format!("behavior_{}", c.trim_start_matches("guidance_")))
-        .collect()
+pub fn behavior_columns(behavior: &Behavior, algorithm: Algorithm) -> Vec<String> {
+    candidate_names(behavior, algorithm, "behavior_")
 }
 
 /// CSV column names of HAAR's options: π_h's mean probability of each source (`row` adds
@@ -119,11 +121,10 @@ impl EvalRecord {
 #[derive(Default)]
 pub struct MetricsWindow {
     pub updates: u64,
-    /// Env steps, and those where Behavior-π acted from the guidance policy; only the
-    /// single-process trainer sees the latter (actors keep their own count).
-    pub env_steps: u64,
-    pub guided: u64,
-    /// Of the guided steps, those of each candidate (sources, then target).
+    /// Env steps, and those where Behavior-π acted from each guidance candidate (sources,
+    /// then target); only the single-process trainer sees the latter (actors keep their
+    /// own count).
+    env_steps: u64,
     guided_by: Vec<u64>,
     critic_loss: f64,
     actor_loss: f64,
@@ -165,7 +166,6 @@ impl MetricsWindow {
     pub fn record_step(&mut self, guided: Option<usize>) {
         self.env_steps += 1;
         if let Some(c) = guided {
-            self.guided += 1;
             if self.guided_by.len() <= c {
                 self.guided_by.resize(c + 1, 0);
             }
@@ -247,7 +247,8 @@ impl MetricsWindow {
         ];
         if let Some(columns) = behavior {
             let steps = self.env_steps.max(1) as f64;
-            row.push(("behavior_guided_fraction", self.guided as f64 / steps));
+            let guided: u64 = self.guided_by.iter().sum();
+            row.push(("behavior_guided_fraction", guided as f64 / steps));
             for (c, name) in columns.iter().enumerate() {
                 let guided = self.guided_by.get(c).copied().unwrap_or(0);
                 row.push((name.as_str(), guided as f64 / steps));

@@ -168,7 +168,7 @@ impl Trainer {
         let end = RunEnd::new(&config, &run, make_run_env(&config)?, TRAINER_STATE)?;
         let candidate_names = candidate_columns(&behavior, cfg.algorithm);
         let option_names = option_columns(&behavior, cfg.algorithm);
-        let behavior_names = behavior_columns(&candidate_names);
+        let behavior_names = behavior_columns(&behavior, cfg.algorithm);
         let curve = match &config.continual {
             Some(c) if c.curve_episodes > 0 => Some(SequenceCurve::new(&config, c, &run)?),
             _ => None,
