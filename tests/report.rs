@@ -198,6 +198,89 @@ fn report_reads_only_the_selected_seeds_and_methods() {
 }
 
 #[test]
+fn report_versus_gives_the_difference_of_forward_transfer_with_its_interval() {
+    let dir = tempfile::tempdir().unwrap();
+    write_runs(dir.path());
+    // cup: push-v3 AUCs 0.3/0.45/0.6 (mean 0.45, FT 0.15/0.7), reach-v3 0.625 ×3 (FT 0.25).
+    for seed in 1..=3 {
+        let push = 0.15 * seed as f64 + 0.15;
+        write_run(dir.path(), "push-v3", "cup", seed, &[push, push, push]);
+        write_run(dir.path(), "reach-v3", "cup", seed, &[0.5, 0.625, 0.75]);
+    }
+    let root = dir.path().as_os_str();
+    let json = report_json(&[root, "--versus".as_ref(), "cup".as_ref()]);
+    let versus = &json["versus"];
+    assert_eq!(versus["baseline"], "cup");
+    let reach = &versus["tasks"]["reach-v3"]["iob"];
+    // No spread on reach-v3: every resample gives 0.5 − 0.25.
+    assert!(close(&reach["difference"], 0.25), "{reach}");
+    assert!(
+        close(&reach["ci"][0], 0.25) && close(&reach["ci"][1], 0.25),
+        "{reach}"
+    );
+    assert!(close(&reach["above_zero"], 1.0), "{reach}");
+    let push = &versus["tasks"]["push-v3"]["iob"];
+    let expected = 0.5 - 0.15 / 0.7;
+    assert!(close(&push["difference"], expected), "{push}");
+    let (lo, hi) = (
+        push["ci"][0].as_f64().unwrap(),
+        push["ci"][1].as_f64().unwrap(),
+    );
+    assert!(lo < expected && expected < hi, "{push}");
+    let average = &versus["average"]["iob"];
+    assert!(
+        close(&average["difference"], (expected + 0.25) / 2.0),
+        "{average}"
+    );
+    assert_eq!(average["tasks"], 2);
+    // The baseline is not compared with itself, and the report's own numbers stay.
+    assert!(versus["average"].get("cup").is_none(), "{versus}");
+    assert!(
+        close(&json["tasks"]["reach-v3"]["cup"]["ft"], 0.25),
+        "{json}"
+    );
+
+    let out = dir.path().join("out");
+    let status = iob()
+        .args([
+            "report".as_ref(),
+            root,
+            "--versus".as_ref(),
+            "cup".as_ref(),
+            "--out".as_ref(),
+        ])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(
+        status.status.success(),
+        "{}",
+        String::from_utf8_lossy(&status.stderr)
+    );
+    let md = fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(md.contains("## FT minus `cup`'s"), "{md}");
+    assert!(
+        md.contains("| reach-v3 | +0.250 [+0.250, +0.250] p>0 1.00 |"),
+        "{md}"
+    );
+
+    for (baseline, says) in [("sac", "reference method"), ("haar", "no task has")] {
+        let out = iob()
+            .args([
+                "report".as_ref(),
+                root,
+                "--json".as_ref(),
+                "--versus".as_ref(),
+                baseline.as_ref(),
+            ])
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success() && stderr.contains(says), "{stderr}");
+    }
+}
+
+#[test]
 fn report_writes_markdown_and_figures() {
     let dir = tempfile::tempdir().unwrap();
     write_runs(dir.path());

@@ -29,6 +29,10 @@ pub struct ReportArgs {
     /// Only the runs of this method (repeatable); the reference method's are always read
     #[arg(long = "method", value_name = "M")]
     methods: Vec<String>,
+    /// Also give every method's FT minus this method's, per task and on average, with a
+    /// bootstrap interval of the difference (e.g. `--versus cup`)
+    #[arg(long, value_name = "M")]
+    versus: Option<String>,
 }
 
 pub fn run(args: ReportArgs) -> Result<()> {
@@ -39,8 +43,8 @@ pub fn run(args: ReportArgs) -> Result<()> {
     };
     if iob_report::is_continual(&args.dir) {
         anyhow::ensure!(
-            selection.seeds.is_empty() && selection.methods.is_empty(),
-            "--seed and --method select runs of a grid; {} is a continual results folder, \
+            selection.seeds.is_empty() && selection.methods.is_empty() && args.versus.is_none(),
+            "--seed, --method and --versus are for a grid; {} is a continual results folder, \
              whose report reads every chain",
             args.dir.display()
         );
@@ -61,19 +65,22 @@ pub fn run(args: ReportArgs) -> Result<()> {
         }
         return Ok(());
     }
-    let report = iob_report::analyse(
+    let mut report = iob_report::analyse(
         &args.dir,
         &args.reference,
         Some(&out),
         args.reference_dir.as_deref(),
         &selection,
     )?;
+    if let Some(baseline) = &args.versus {
+        report.compare_with(baseline)?;
+    }
     for warning in report.warnings() {
         eprintln!("warning: {warning}");
     }
     let mut stdout = std::io::stdout().lock();
     if args.json {
-        let json = serde_json::to_string_pretty(&report.summary.to_json())?;
+        let json = serde_json::to_string_pretty(&report.to_json())?;
         writeln!(stdout, "{json}").context("cannot write to stdout")?;
     } else {
         let markdown = report.write(&out)?;

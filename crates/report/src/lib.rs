@@ -17,6 +17,8 @@
 //!   seeds resampled independently with replacement, 10 000 times, fixed RNG seed).
 //! - Average FT of a method: the mean over the tasks that have it and the reference.
 //! - Learning-curve bands: 90% Student-t interval of the mean over seeds.
+//! - With a baseline method ([`Report::compare_with`]): each method's FT minus the
+//!   baseline's, with a bootstrap interval of the difference ([`versus`]).
 //!
 //! A continual results folder (`iob continual run`) has its own report, [`continual`].
 
@@ -25,6 +27,7 @@ pub mod plots;
 pub mod runs;
 pub mod stats;
 pub mod summary;
+pub mod versus;
 
 use std::fs;
 use std::path::{Path, PathBuf};
@@ -34,6 +37,7 @@ use anyhow::{Context, Result};
 pub use continual::{ContinualReport, analyse_continual, is_continual};
 pub use runs::{LeftOut, Run};
 pub use summary::{Groups, Summary};
+pub use versus::Versus;
 
 /// A folder of runs, read and summarised.
 #[derive(Debug)]
@@ -42,6 +46,8 @@ pub struct Report {
     /// Finished runs by task and method.
     pub groups: Groups,
     pub summary: Summary,
+    /// Every method's FT against a baseline's, when asked for.
+    pub versus: Option<Versus>,
 }
 
 /// Which runs a report reads: only these seeds and methods when the lists are not empty
@@ -112,10 +118,27 @@ pub fn analyse(
         root: root.to_owned(),
         groups,
         summary,
+        versus: None,
     })
 }
 
 impl Report {
+    /// Adds each method's FT minus `baseline`'s to the report (JSON key `versus`, a
+    /// markdown section); an error when `baseline` is the reference or has no FT.
+    pub fn compare_with(&mut self, baseline: &str) -> Result<()> {
+        self.versus = Some(Versus::compute(&self.groups, &self.summary, baseline)?);
+        Ok(())
+    }
+
+    /// The summary's JSON, with `"versus"` when a baseline was compared with.
+    pub fn to_json(&self) -> serde_json::Value {
+        let mut json = self.summary.to_json();
+        if let Some(versus) = &self.versus {
+            json["versus"] = versus.to_json();
+        }
+        json
+    }
+
     /// Warnings for stderr: runs left out, a missing reference, repeated seeds.
     pub fn warnings(&self) -> Vec<String> {
         let mut warnings: Vec<String> = self
@@ -162,15 +185,19 @@ impl Report {
                 images.push(("Guidance fractions", "guidance_fractions.png"));
             }
         }
-        let markdown = self
+        let mut markdown = self
             .summary
             .markdown(&self.root.display().to_string(), &images);
+        if let Some(versus) = &self.versus {
+            markdown.push('\n');
+            markdown.push_str(&versus.markdown());
+        }
         let write = |name: &str, bytes: &[u8]| {
             let path = out.join(name);
             fs::write(&path, bytes).with_context(|| format!("cannot write {}", path.display()))
         };
         write("report.md", markdown.as_bytes())?;
-        let json = serde_json::to_string_pretty(&self.summary.to_json())?;
+        let json = serde_json::to_string_pretty(&self.to_json())?;
         write("report.json", json.as_bytes())?;
         Ok(markdown)
     }

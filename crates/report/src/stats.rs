@@ -71,12 +71,6 @@ pub fn bootstrap_forward_transfer(
         "bootstrap needs at least one seed on each side"
     );
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let resampled_mean = |values: &[f64], rng: &mut ChaCha8Rng| {
-        (0..values.len())
-            .map(|_| values[rng.random_range(0..values.len())])
-            .sum::<f64>()
-            / values.len() as f64
-    };
     (0..resamples)
         .map(|_| {
             let m = resampled_mean(method, &mut rng);
@@ -84,6 +78,41 @@ pub fn bootstrap_forward_transfer(
             forward_transfer(m, r)
         })
         .collect()
+}
+
+/// Bootstrap replicates of FT(`method`) − FT(`baseline`) over the same `reference` (one AUC
+/// per seed each): each replicate resamples the three sets of seeds independently and with
+/// replacement, and both FTs share the replicate's reference mean, so that the reference's
+/// own noise, common to both, does not widen the interval. `None` where the reference mean
+/// is 1. Deterministic for a given `seed`.
+pub fn bootstrap_forward_transfer_difference(
+    method: &[f64],
+    baseline: &[f64],
+    reference: &[f64],
+    resamples: usize,
+    seed: u64,
+) -> Vec<Option<f64>> {
+    assert!(
+        !method.is_empty() && !baseline.is_empty() && !reference.is_empty(),
+        "bootstrap needs at least one seed on each side"
+    );
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    (0..resamples)
+        .map(|_| {
+            let m = resampled_mean(method, &mut rng);
+            let b = resampled_mean(baseline, &mut rng);
+            let r = resampled_mean(reference, &mut rng);
+            Some(forward_transfer(m, r)? - forward_transfer(b, r)?)
+        })
+        .collect()
+}
+
+/// The mean of `values.len()` draws from `values` with replacement.
+fn resampled_mean(values: &[f64], rng: &mut ChaCha8Rng) -> f64 {
+    (0..values.len())
+        .map(|_| values[rng.random_range(0..values.len())])
+        .sum::<f64>()
+        / values.len() as f64
 }
 
 /// The central percentile interval of `samples` with the given coverage (linear
@@ -222,6 +251,32 @@ mod tests {
             (150..350).contains(&undefined),
             "{undefined} of 1000, expected ~250"
         );
+    }
+
+    #[test]
+    fn difference_bootstrap_shares_the_reference_resample() {
+        // Method and baseline with no spread: every replicate's difference comes from the
+        // shared reference mean r alone, 0.2 / (1 − r) with r in {0, 0.25, 0.5}.
+        let samples =
+            bootstrap_forward_transfer_difference(&[0.6; 3], &[0.4; 4], &[0.0, 0.5], 2000, 7);
+        let values: Vec<f64> = samples.iter().map(|s| s.unwrap()).collect();
+        for v in &values {
+            assert!(
+                [0.2, 0.2 / 0.75, 0.4].iter().any(|x| (v - x).abs() < 1e-12),
+                "{v}"
+            );
+        }
+        assert!(values.iter().any(|v| (v - 0.4).abs() < 1e-12));
+        // A method equal to its baseline seed for seed still spreads around 0 (the two
+        // sets are resampled independently), symmetrically.
+        let aucs = [0.1, 0.5, 0.9];
+        let samples = bootstrap_forward_transfer_difference(&aucs, &aucs, &[0.2], RESAMPLES, 7);
+        let values: Vec<f64> = samples.into_iter().map(Option::unwrap).collect();
+        let [lo, hi] = percentile_interval(&values, COVERAGE).unwrap();
+        assert!(lo < 0.0 && 0.0 < hi && (lo + hi).abs() < 0.05, "{lo} {hi}");
+        // A reference that solved the task leaves the replicate undefined.
+        let samples = bootstrap_forward_transfer_difference(&[0.5], &[0.5], &[1.0], 10, 7);
+        assert!(samples.iter().all(Option::is_none));
     }
 
     #[test]

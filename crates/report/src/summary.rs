@@ -16,6 +16,13 @@ use crate::stats::{
 /// Finished runs grouped by task, then method.
 pub type Groups = BTreeMap<String, BTreeMap<String, Vec<Run>>>;
 
+/// The AUC of each run that has one (one per seed).
+pub(crate) fn aucs(runs: &[Run]) -> Vec<f64> {
+    runs.iter()
+        .filter_map(|r| auc(&r.evaluations, r.total_env_steps))
+        .collect()
+}
+
 /// One method on one task.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Cell {
@@ -50,11 +57,6 @@ impl Summary {
     pub fn compute(groups: &Groups, reference: &str, left_out: Vec<LeftOut>) -> Self {
         let mut tasks = BTreeMap::new();
         for (task, methods) in groups {
-            let aucs = |runs: &[Run]| -> Vec<f64> {
-                runs.iter()
-                    .filter_map(|r| auc(&r.evaluations, r.total_env_steps))
-                    .collect()
-            };
             let reference_aucs = methods.get(reference).map(|runs| aucs(runs));
             let mut cells = BTreeMap::new();
             for (method, runs) in methods {
@@ -260,12 +262,12 @@ impl Summary {
     }
 }
 
-fn table_header(md: &mut String, first: &str, columns: &[&str]) {
+pub(crate) fn table_header(md: &mut String, first: &str, columns: &[&str]) {
     let _ = writeln!(md, "| {first} | {} |", columns.join(" | "));
     let _ = writeln!(md, "|---|{}", "---|".repeat(columns.len()));
 }
 
-fn table_row(md: &mut String, first: &str, cells: &[String]) {
+pub(crate) fn table_row(md: &mut String, first: &str, cells: &[String]) {
     let _ = writeln!(md, "| {first} | {} |", cells.join(" | "));
 }
 
