@@ -325,6 +325,14 @@ impl ContinualSuite {
             (true, None) => "iob".to_owned(),
         };
         set(&mut table, "agent", "algorithm", algorithm.into())?;
+        if method == ContinualMethod::PacknetIob && !guided {
+            // PackNet+IOB's first task is SAC, without sources to hold a choice among (SAC
+            // refuses the key): its `guidance_hold` holds from the second task on. For the
+            // SAC methods the key stays, and is refused.
+            if let Some(agent) = table.get_mut("agent").and_then(|a| a.as_table_mut()) {
+                agent.remove("guidance_hold");
+            }
+        }
         let sources: Vec<toml::Value> = if guided {
             (0..i)
                 .map(|k| {
@@ -481,6 +489,30 @@ mod tests {
         assert!(format!("{err:#}").contains("config.env.task"), "{err:#}");
         let err = suite(dir.path(), "[method_config.nope]\n").unwrap_err();
         assert!(format!("{err:#}").contains("method_config.nope"), "{err:#}");
+    }
+
+    #[test]
+    fn packnet_iob_holds_its_guidance_from_the_second_task() {
+        let dir = tempfile::tempdir().unwrap();
+        let s = suite(
+            dir.path(),
+            "[method_config.packnet-iob.agent]\nguidance_hold = 10\n",
+        )
+        .unwrap();
+        let first = s.resolve(ContinualMethod::PacknetIob, 1, 0).unwrap();
+        assert_eq!(
+            (first.agent.algorithm, first.agent.guidance_hold),
+            (iob_config::Algorithm::Sac, 1)
+        );
+        let second = s.resolve(ContinualMethod::PacknetIob, 1, 1).unwrap();
+        assert_eq!(
+            (second.agent.algorithm, second.agent.guidance_hold),
+            (iob_config::Algorithm::Iob, 10)
+        );
+        // The suite-wide `[config]` still may not hold SAC methods' guidance.
+        let s = suite(dir.path(), "[config.agent]\nguidance_hold = 10\n").unwrap();
+        let err = s.resolve(ContinualMethod::Packnet, 1, 1).unwrap_err();
+        assert!(format!("{err:#}").contains("guidance_hold"), "{err:#}");
     }
 
     #[test]
