@@ -50,6 +50,18 @@ pub fn mean(values: &[f64]) -> Option<f64> {
     (!values.is_empty()).then(|| values.iter().sum::<f64>() / values.len() as f64)
 }
 
+/// Bootstrap replicates of an average over tasks, from each task's replicates (all of
+/// length [`RESAMPLES`]): tasks are independent, so the mean of the k-th replicate of every
+/// task is a replicate of the average; one undefined on any task is undefined.
+pub fn average_replicates(per_task: &[&[Option<f64>]]) -> Vec<Option<f64>> {
+    (0..RESAMPLES)
+        .map(|k| {
+            let values: Option<Vec<f64>> = per_task.iter().map(|task| task[k]).collect();
+            values.and_then(|v| mean(&v))
+        })
+        .collect()
+}
+
 /// Forward transfer (Wolczyk et al. 2021): `(auc - reference) / (1 - reference)`; `None`
 /// when the reference's AUC is 1 (nothing left to improve on).
 pub fn forward_transfer(auc: f64, reference_auc: f64) -> Option<f64> {
@@ -303,5 +315,18 @@ mod tests {
         assert!((student_t_95(40) - 1.683851).abs() < 1e-4);
         assert!((student_t_95(120) - 1.657651).abs() < 1e-4);
         assert!((student_t_95(31) - 1.695519).abs() < 1e-4);
+    }
+
+    #[test]
+    fn average_replicates_mean_each_resample_and_leave_undefined_ones_out() {
+        let a: Vec<Option<f64>> = (0..RESAMPLES).map(|k| Some(k as f64)).collect();
+        let mut b: Vec<Option<f64>> = vec![Some(1.0); RESAMPLES];
+        b[3] = None;
+        let average = average_replicates(&[&a, &b]);
+        assert_eq!(average.len(), RESAMPLES);
+        assert_eq!(average[0], Some(0.5));
+        assert_eq!(average[2], Some(1.5));
+        assert_eq!(average[3], None);
+        assert_eq!(average[RESAMPLES - 1], Some(RESAMPLES as f64 / 2.0));
     }
 }

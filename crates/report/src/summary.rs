@@ -9,8 +9,8 @@ use serde::Serialize;
 
 use crate::runs::{LeftOut, Run};
 use crate::stats::{
-    BOOTSTRAP_SEED, COVERAGE, RESAMPLES, auc, bootstrap_forward_transfer, forward_transfer, mean,
-    mean_return, percentile_interval,
+    BOOTSTRAP_SEED, COVERAGE, RESAMPLES, auc, average_replicates, bootstrap_forward_transfer,
+    forward_transfer, mean, mean_return, percentile_interval,
 };
 
 /// Finished runs grouped by task, then method.
@@ -108,14 +108,12 @@ impl Summary {
             let fts: Vec<f64> = cells.iter().filter_map(|c| c.ft).collect();
             let Some(avg) = mean(&fts) else { continue };
             average.insert(method.clone(), avg);
-            // Tasks are independent, so averaging the k-th replicate of each task is a
-            // bootstrap replicate of the average; a replicate undefined on any task is dropped.
-            let replicates: Vec<f64> = (0..RESAMPLES)
-                .filter_map(|k| {
-                    let per_task: Option<Vec<f64>> =
-                        cells.iter().map(|c| c.replicates[k]).collect();
-                    per_task.and_then(|v| mean(&v))
-                })
+            // A replicate undefined on any task is dropped.
+            let task_replicates: Vec<&[Option<f64>]> =
+                cells.iter().map(|c| c.replicates.as_slice()).collect();
+            let replicates: Vec<f64> = average_replicates(&task_replicates)
+                .into_iter()
+                .flatten()
                 .collect();
             if let Some(ci) = percentile_interval(&replicates, COVERAGE) {
                 average_ci.insert(method.clone(), ci);

@@ -15,8 +15,8 @@ use anyhow::{Result, ensure};
 use serde::Serialize;
 
 use crate::stats::{
-    BOOTSTRAP_SEED, COVERAGE, RESAMPLES, bootstrap_forward_transfer_difference, mean,
-    percentile_interval,
+    BOOTSTRAP_SEED, COVERAGE, RESAMPLES, average_replicates, bootstrap_forward_transfer_difference,
+    mean, percentile_interval,
 };
 use crate::summary::{Groups, Summary, aucs, table_header, table_row};
 
@@ -97,15 +97,9 @@ impl Versus {
                 tasks.values().filter_map(|row| row.get(method)).collect();
             let differences: Vec<f64> = per_task.iter().map(|d| d.difference).collect();
             let point = mean(&differences).expect("a method in a row has a difference");
-            // Tasks are independent: the k-th replicates of the tasks average to a replicate
-            // of the average; one undefined on any task is dropped.
-            let replicates = (0..RESAMPLES)
-                .map(|k| {
-                    let values: Option<Vec<f64>> =
-                        per_task.iter().map(|d| d.replicates[k]).collect();
-                    values.and_then(|v| mean(&v))
-                })
-                .collect();
+            let task_replicates: Vec<&[Option<f64>]> =
+                per_task.iter().map(|d| d.replicates.as_slice()).collect();
+            let replicates = average_replicates(&task_replicates);
             average.insert(
                 method.clone(),
                 Difference::new(point, replicates, per_task.len()),
