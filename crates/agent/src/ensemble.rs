@@ -131,6 +131,16 @@ impl Ensemble {
         });
     }
 
+    /// [`Self::named_params`], mutable: what a checkpoint loads into.
+    pub(crate) fn named_params_mut(&mut self, prefix: &str) -> Vec<(String, &mut Tensor)> {
+        let names: Vec<String> = self
+            .named_params(prefix)
+            .into_iter()
+            .map(|(n, _)| n)
+            .collect();
+        names.into_iter().zip(self.params_mut()).collect()
+    }
+
     pub(crate) fn params_mut(&mut self) -> Vec<&mut Tensor> {
         let mut out = vec![&mut self.w_state, &mut self.w_action, &mut self.b_first];
         for (w, b) in self.layers.iter_mut() {

@@ -305,20 +305,8 @@ impl Agent {
         let mamba_steps = state.mamba.as_ref().map(|m| m.adam_steps.clone());
         let packnet = self.read_packnet(&f, state.packnet)?;
         let mut named = named_mut_actor(&mut self.actor);
-        let critic_names: Vec<String> = self
-            .critics
-            .named_params("critic")
-            .into_iter()
-            .map(|(n, _)| n)
-            .collect();
-        named.extend(critic_names.into_iter().zip(self.critics.params_mut()));
-        let target_names: Vec<String> = self
-            .targets
-            .named_params("target")
-            .into_iter()
-            .map(|(n, _)| n)
-            .collect();
-        named.extend(target_names.into_iter().zip(self.targets.params_mut()));
+        named.extend(self.critics.named_params_mut("critic"));
+        named.extend(self.targets.named_params_mut("target"));
         named.push(("log_alpha".into(), &mut self.log_alpha));
         named.extend(adam_named("adam.actor", &mut self.actor_opt));
         named.extend(adam_named("adam.critic", &mut self.critic_opt));
@@ -390,20 +378,8 @@ impl Agent {
         let state = f.manifest.state.clone();
         let packnet = self.read_packnet(&f, state.and_then(|s| s.packnet))?;
         let mut named = named_mut_actor(&mut self.actor);
-        let critic_names: Vec<String> = self
-            .critics
-            .named_params("critic")
-            .into_iter()
-            .map(|(n, _)| n)
-            .collect();
-        named.extend(critic_names.into_iter().zip(self.critics.params_mut()));
-        let target_names: Vec<String> = self
-            .targets
-            .named_params("target")
-            .into_iter()
-            .map(|(n, _)| n)
-            .collect();
-        named.extend(target_names.into_iter().zip(self.targets.params_mut()));
+        named.extend(self.critics.named_params_mut("critic"));
+        named.extend(self.targets.named_params_mut("target"));
         f.load_tensors(named)?;
         self.set_packnet(packnet);
         Ok(())
