@@ -197,6 +197,39 @@ fn packnet_remembers_its_first_task_exactly_and_fine_tuning_does_not() {
         .collect();
     assert_eq!(steps, [200, 400, 600, 800, 1000, 1200], "{curve:?}");
     assert!(json["reference_auc"][0].is_number(), "{json}");
+    assert!(
+        json["methods"]["packnet"]["success_ci"].is_array(),
+        "{json}"
+    );
+    // Each method against PackNet: the differences, their intervals, PackNet itself left out.
+    let versus = iob(dir.path())
+        .args(["report", "results", "--json", "--versus", "packnet"])
+        .output()
+        .unwrap();
+    assert!(versus.status.success(), "{}", show(&versus));
+    let versus: serde_json::Value = serde_json::from_slice(&versus.stdout).unwrap();
+    let v = &versus["versus"];
+    assert_eq!(v["baseline"], "packnet", "{v}");
+    assert!(v["methods"].get("packnet").is_none(), "{v}");
+    for method in ["finetune", "packnet-iob"] {
+        let success = &v["methods"][method]["success"];
+        let expected = json["methods"][method]["success"].as_f64().unwrap()
+            - json["methods"]["packnet"]["success"].as_f64().unwrap();
+        assert!(
+            (success["difference"].as_f64().unwrap() - expected).abs() < 1e-12,
+            "{method}: {success}"
+        );
+        assert!(success["ci"].is_array(), "{method}: {success}");
+    }
+    let unknown = iob(dir.path())
+        .args(["report", "results", "--versus", "cup"])
+        .output()
+        .unwrap();
+    assert!(
+        !unknown.status.success() && show(&unknown).contains("no complete chain of `cup`"),
+        "{}",
+        show(&unknown)
+    );
     let written = iob(dir.path())
         .args(["report", "results"])
         .output()

@@ -30,7 +30,8 @@ pub struct ReportArgs {
     #[arg(long = "method", value_name = "M")]
     methods: Vec<String>,
     /// Also give every method's FT minus this method's, per task and on average, with a
-    /// bootstrap interval of the difference (e.g. `--versus cup`)
+    /// bootstrap interval of the difference (e.g. `--versus cup`); for a continual folder,
+    /// success, forgetting and FT minus this method's (e.g. `--versus packnet`)
     #[arg(long, value_name = "M")]
     versus: Option<String>,
 }
@@ -43,14 +44,17 @@ pub fn run(args: ReportArgs) -> Result<()> {
     };
     if iob_report::is_continual(&args.dir) {
         anyhow::ensure!(
-            selection.seeds.is_empty() && selection.methods.is_empty() && args.versus.is_none(),
-            "--seed, --method and --versus are for a grid; {} is a continual results folder, \
-             whose report reads every chain",
+            selection.seeds.is_empty() && selection.methods.is_empty(),
+            "--seed and --method are for a grid; {} is a continual results folder, whose \
+             report reads every chain",
             args.dir.display()
         );
         // A continual results folder: success, forgetting and FT per method (Table 3), and
         // the average success through the sequence (Figure 9).
-        let report = iob_report::analyse_continual(&args.dir, args.reference_dir.as_deref())?;
+        let mut report = iob_report::analyse_continual(&args.dir, args.reference_dir.as_deref())?;
+        if let Some(baseline) = &args.versus {
+            report.compare_with(baseline)?;
+        }
         for warning in report.warnings() {
             eprintln!("warning: {warning}");
         }

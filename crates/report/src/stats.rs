@@ -120,7 +120,7 @@ pub fn bootstrap_forward_transfer_difference(
 }
 
 /// The mean of `values.len()` draws from `values` with replacement.
-fn resampled_mean(values: &[f64], rng: &mut ChaCha8Rng) -> f64 {
+pub(crate) fn resampled_mean(values: &[f64], rng: &mut ChaCha8Rng) -> f64 {
     (0..values.len())
         .map(|_| values[rng.random_range(0..values.len())])
         .sum::<f64>()

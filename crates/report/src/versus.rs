@@ -159,7 +159,7 @@ impl Versus {
 }
 
 impl Difference {
-    fn new(difference: f64, replicates: Vec<Option<f64>>, tasks: usize) -> Self {
+    pub(crate) fn new(difference: f64, replicates: Vec<Option<f64>>, tasks: usize) -> Self {
         let defined: Vec<f64> = replicates.iter().flatten().copied().collect();
         let above_zero = (!defined.is_empty())
             .then(|| defined.iter().filter(|v| **v > 0.0).count() as f64 / defined.len() as f64);

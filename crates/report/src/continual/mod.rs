@@ -17,7 +17,12 @@
 //!   its 90% t-interval.
 //!
 //! Method and chain numbers are means over the chains that have evaluated every task after
-//! the last one (complete chains); the others are listed as left out.
+//! the last one (complete chains); the others are listed as left out. Each method's
+//! success, forgetting and FT have a 90% percentile-bootstrap interval over its chains and
+//! the reference's seeds ([`bootstrap`]), and [`ContinualReport::compare_with`] gives every
+//! method's numbers minus a baseline method's, with the interval of the difference.
+
+mod bootstrap;
 
 use std::collections::BTreeMap;
 use std::fs;
@@ -27,7 +32,12 @@ use anyhow::{Context, Result, bail};
 use serde_json::json;
 
 use crate::runs::{self, LeftOut, read_run};
-use crate::stats::{auc, forward_transfer, mean, t_interval};
+use crate::stats::{
+    BOOTSTRAP_SEED, COVERAGE, RESAMPLES, auc, forward_transfer, mean, percentile_interval,
+    t_interval,
+};
+use crate::versus::Difference;
+use bootstrap::{Replicate, Sample};
 
 /// The chain's evaluations after each task, `<chain>/continual_eval.csv`.
 pub const CONTINUAL_EVAL_FILE: &str = "continual_eval.csv";
@@ -99,6 +109,10 @@ pub struct MethodResult {
     /// Sample standard deviations over seeds (`None` with one seed).
     pub success_std: Option<f64>,
     pub forgetting_std: Option<f64>,
+    /// 90% percentile-bootstrap intervals over the chains (and the reference's seeds).
+    pub success_ci: Option<[f64; 2]>,
+    pub forgetting_ci: Option<[f64; 2]>,
+    pub ft_ci: Option<[f64; 2]>,
     /// Per task: the forward transfer, when a reference exists for it.
     pub ft_per_task: Vec<Option<f64>>,
     pub ft: Option<f64>,
@@ -116,6 +130,18 @@ pub struct ContinualReport {
     pub left_out: Vec<LeftOut>,
     /// The reference AUC per task (mean over its seeds), where found.
     pub reference_aucs: Vec<Option<f64>>,
+    /// The reference's AUCs per task, one a seed (what the bootstrap draws from).
+    reference: Vec<Vec<f64>>,
+    /// Every method's numbers minus a baseline method's, when asked for.
+    pub versus: Option<ContinualVersus>,
+}
+
+/// Success, forgetting and FT of every other method minus the baseline's.
+#[derive(Debug, Clone)]
+pub struct ContinualVersus {
+    pub baseline: String,
+    /// Per method: (success, forgetting, FT) differences; FT `None` where either has none.
+    pub methods: BTreeMap<String, [Option<Difference>; 3]>,
 }
 
 /// A chain's `continual_eval.csv`: the task names in order, `sr[after][j]`, and the env
@@ -337,13 +363,27 @@ pub fn analyse_continual(root: &Path, reference_root: Option<&Path>) -> Result<C
                 })
                 .chain(dense_curve)
                 .collect();
+            let sample = Sample {
+                chains: &chains,
+                ft_tasks: ft_tasks(&ft_per_task),
+            };
+            let replicates =
+                bootstrap::replicates(&[sample], &reference, RESAMPLES, BOOTSTRAP_SEED).remove(0);
+            let interval = |value: fn(&Replicate) -> Option<f64>| {
+                let values: Vec<f64> = replicates.iter().filter_map(value).collect();
+                percentile_interval(&values, COVERAGE)
+            };
+            let ft = mean(&fts);
             let result = MethodResult {
                 seeds: chains.iter().map(|c| c.seed).collect(),
                 success: mean(&successes).unwrap_or(0.0),
                 forgetting: mean(&forgettings).unwrap_or(0.0),
                 success_std: sample_std(&successes),
                 forgetting_std: sample_std(&forgettings),
-                ft: mean(&fts),
+                success_ci: interval(|r| Some(r.success)),
+                forgetting_ci: interval(|r| Some(r.forgetting)),
+                ft_ci: ft.and(interval(|r| r.ft)),
+                ft,
                 ft_per_task,
                 curve,
                 chains,
@@ -357,10 +397,91 @@ pub fn analyse_continual(root: &Path, reference_root: Option<&Path>) -> Result<C
         methods,
         left_out,
         reference_aucs,
+        reference,
+        versus: None,
     })
 }
 
+/// The tasks a method's FT averages over: those with a forward transfer.
+fn ft_tasks(ft_per_task: &[Option<f64>]) -> Vec<usize> {
+    (0..ft_per_task.len())
+        .filter(|&i| ft_per_task[i].is_some())
+        .collect()
+}
+
 impl ContinualReport {
+    /// Compares every other method with `baseline`: success, forgetting and FT minus the
+    /// baseline's, each with the 90% bootstrap interval of the difference (both methods'
+    /// chains drawn in each replicate, the reference's seeds once for both FTs). FT's
+    /// difference averages over the tasks where both have one.
+    pub fn compare_with(&mut self, baseline: &str) -> Result<()> {
+        let Some(base) = self.methods.get(baseline) else {
+            bail!(
+                "--versus {baseline}: no complete chain of `{baseline}` under {} (methods: {})",
+                self.root.display(),
+                self.methods.keys().cloned().collect::<Vec<_>>().join(", ")
+            );
+        };
+        let mut methods = BTreeMap::new();
+        for (name, m) in self.methods.iter().filter(|(n, _)| *n != baseline) {
+            // Both FTs over the same tasks, so that the difference compares like with like.
+            let shared: Vec<usize> = ft_tasks(&m.ft_per_task)
+                .into_iter()
+                .filter(|i| base.ft_per_task[*i].is_some())
+                .collect();
+            let samples = [
+                Sample {
+                    chains: &m.chains,
+                    ft_tasks: shared.clone(),
+                },
+                Sample {
+                    chains: &base.chains,
+                    ft_tasks: shared.clone(),
+                },
+            ];
+            let r = bootstrap::replicates(&samples, &self.reference, RESAMPLES, BOOTSTRAP_SEED);
+            let difference = |point: f64, value: fn(&Replicate) -> Option<f64>| {
+                let replicates = r[0]
+                    .iter()
+                    .zip(&r[1])
+                    .map(|(a, b)| Some(value(a)? - value(b)?))
+                    .collect();
+                Difference::new(point, replicates, self.tasks.len())
+            };
+            let ft_mean = |per_task: &[Option<f64>]| {
+                mean(
+                    &shared
+                        .iter()
+                        .filter_map(|&i| per_task[i])
+                        .collect::<Vec<_>>(),
+                )
+            };
+            let ft = match (ft_mean(&m.ft_per_task), ft_mean(&base.ft_per_task)) {
+                (Some(a), Some(b)) => {
+                    let mut d = difference(a - b, |r| r.ft);
+                    d.tasks = shared.len();
+                    Some(d)
+                }
+                _ => None,
+            };
+            methods.insert(
+                name.clone(),
+                [
+                    Some(difference(m.success - base.success, |r| Some(r.success))),
+                    Some(difference(m.forgetting - base.forgetting, |r| {
+                        Some(r.forgetting)
+                    })),
+                    ft,
+                ],
+            );
+        }
+        self.versus = Some(ContinualVersus {
+            baseline: baseline.to_owned(),
+            methods,
+        });
+        Ok(())
+    }
+
     /// `{"methods": {M: {"success", "forgetting", "ft", "seeds", ...}}, "tasks": [...]}`.
     pub fn to_json(&self) -> serde_json::Value {
         let methods: serde_json::Map<String, serde_json::Value> = self
@@ -376,6 +497,9 @@ impl ContinualReport {
                         "seeds": m.seeds,
                         "success_std": m.success_std,
                         "forgetting_std": m.forgetting_std,
+                        "success_ci": m.success_ci,
+                        "forgetting_ci": m.forgetting_ci,
+                        "ft_ci": m.ft_ci,
                         "ft_per_task": m.ft_per_task,
                         "curve": m.curve.iter().map(|(t, v, [lo, hi])| json!({
                             "env_step": t, "mean_success": v, "lo": lo, "hi": hi
@@ -384,14 +508,28 @@ impl ContinualReport {
                 )
             })
             .collect();
-        json!({
+        let mut out = json!({
             "tasks": self.tasks,
             "reference_auc": self.reference_aucs,
             "methods": methods,
             "left_out": self.left_out.iter().map(|l| json!({
                 "dir": l.dir.display().to_string(), "reason": l.reason
             })).collect::<Vec<_>>(),
-        })
+        });
+        if let Some(v) = &self.versus {
+            let methods: serde_json::Map<String, serde_json::Value> = v
+                .methods
+                .iter()
+                .map(|(name, [success, forgetting, ft])| {
+                    (
+                        name.clone(),
+                        json!({"success": success, "forgetting": forgetting, "ft": ft}),
+                    )
+                })
+                .collect();
+            out["versus"] = json!({"baseline": v.baseline, "methods": methods});
+        }
+        out
     }
 
     /// Warnings for stderr: chains left out, tasks without a reference.
@@ -441,6 +579,47 @@ impl ContinualReport {
              of SR_i(end of task i) − SR_i(end); FT against single-task SAC of the same budget \
              (mean ± sd over seeds).\n",
         );
+        let ci = |ci: Option<[f64; 2]>| {
+            ci.map_or("–".into(), |[lo, hi]| format!("[{lo:.2}, {hi:.2}]"))
+        };
+        s.push_str(&format!(
+            "\n90% percentile-bootstrap intervals ({RESAMPLES} resamples of the chains and of \
+             the reference's seeds; coarse with few chains):\n\n\
+             | method | success | forgetting | FT |\n|---|---|---|---|\n"
+        ));
+        for (name, m) in &self.methods {
+            s.push_str(&format!(
+                "| {name} | {} | {} | {} |\n",
+                ci(m.success_ci),
+                ci(m.forgetting_ci),
+                ci(m.ft_ci)
+            ));
+        }
+        if let Some(v) = &self.versus {
+            let cell = |d: &Option<Difference>| match d {
+                None => "–".to_owned(),
+                Some(d) => match (d.ci, d.above_zero) {
+                    (Some([lo, hi]), Some(p)) => {
+                        format!("{:+.2} [{lo:+.2}, {hi:+.2}] p>0 {p:.2}", d.difference)
+                    }
+                    _ => format!("{:+.2}", d.difference),
+                },
+            };
+            s.push_str(&format!(
+                "\n## Minus `{}`'s\n\nEach method's numbers minus `{}`'s, with the 90% \
+                 bootstrap interval of the difference; p>0 = share of the resamples above 0.\n\n\
+                 | method | success | forgetting | FT |\n|---|---|---|---|\n",
+                v.baseline, v.baseline
+            ));
+            for (name, [success, forgetting, ft]) in &v.methods {
+                s.push_str(&format!(
+                    "| {name} | {} | {} | {} |\n",
+                    cell(success),
+                    cell(forgetting),
+                    cell(ft)
+                ));
+            }
+        }
         if let Some(image) = image {
             s.push_str(&format!(
                 "\n## Average success over all tasks through the sequence\n\n![]({image})\n"
@@ -587,14 +766,63 @@ mod tests {
                 .iter()
                 .any(|l| l.reason.contains("after 1 of 2"))
         );
+        // Two chains of success 0.4 and 0.7: the bootstrap's means are 0.4, 0.55 and 0.7
+        // with probabilities 1/4, 1/2 and 1/4, so the 90% interval is their extremes.
+        let ci = f.success_ci.unwrap();
+        assert!(
+            (ci[0] - 0.4).abs() < 1e-12 && (ci[1] - 0.7).abs() < 1e-12,
+            "{ci:?}"
+        );
+        let ci = f.forgetting_ci.unwrap();
+        assert!(
+            (ci[0] - 0.3).abs() < 1e-12 && (ci[1] - 0.3).abs() < 1e-12,
+            "{ci:?}"
+        );
+        let mut report = report;
+        let err = report.compare_with("packnet-iob").unwrap_err().to_string();
+        assert!(err.contains("no complete chain of `packnet-iob`"), "{err}");
+        report.compare_with("packnet").unwrap();
+        let versus = report.versus.as_ref().unwrap();
+        assert!(!versus.methods.contains_key("packnet"));
+        let [success, forgetting, ft] = &versus.methods["finetune"];
+        let success = success.as_ref().unwrap();
+        // 0.55 − 0.6; packnet's one chain and the references' one seed do not move.
+        assert!((success.difference + 0.05).abs() < 1e-12);
+        let [lo, hi] = success.ci.unwrap();
+        assert!(
+            (lo + 0.2).abs() < 1e-12 && (hi - 0.1).abs() < 1e-12,
+            "{lo} {hi}"
+        );
+        assert!((success.above_zero.unwrap() - 0.25).abs() < 0.02);
+        assert!((forgetting.as_ref().unwrap().difference - 0.3).abs() < 1e-12);
+        // FT: finetune 1/3; packnet (0.5 + (0 − 0.25) / 0.75) / 2 = 1/12.
+        let ft = ft.as_ref().unwrap();
+        assert!((ft.difference - 0.25).abs() < 1e-12 && ft.tasks == 2);
         let json = report.to_json();
-        for key in ["success", "forgetting", "ft", "seeds"] {
+        for key in [
+            "success",
+            "forgetting",
+            "ft",
+            "seeds",
+            "success_ci",
+            "ft_ci",
+        ] {
             assert!(json["methods"]["finetune"].get(key).is_some(), "{key}");
         }
+        assert_eq!(json["versus"]["baseline"], "packnet");
+        assert!(json["versus"]["methods"]["finetune"]["ft"]["ci"].is_array());
         let out = dir.path().join("out");
         let md = report.write(&out).unwrap();
         assert!(
             md.contains("| finetune | 2 | 0.55 ± 0.21 | 0.30 ± 0.00 | 0.33 |"),
+            "{md}"
+        );
+        assert!(
+            md.contains("| finetune | [0.40, 0.70] | [0.30, 0.30] |"),
+            "{md}"
+        );
+        assert!(
+            md.contains("## Minus `packnet`'s") && md.contains("| finetune | -0.05 [-0.20, +0.10]"),
             "{md}"
         );
         assert!(
