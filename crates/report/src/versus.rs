@@ -137,15 +137,7 @@ impl Versus {
             let _ = writeln!(md, "No other method shares a task with `{baseline}`.\n");
             return md;
         }
-        let cell = |d: Option<&Difference>| match d {
-            None => "–".to_owned(),
-            Some(d) => match (d.ci, d.above_zero) {
-                (Some([lo, hi]), Some(p)) => {
-                    format!("{:+.3} [{lo:+.3}, {hi:+.3}] p>0 {p:.2}", d.difference)
-                }
-                _ => format!("{:+.3}", d.difference),
-            },
-        };
+        let cell = |d: Option<&Difference>| d.map_or("–".into(), |d| d.markdown_cell(3));
         table_header(&mut md, "Task", &methods);
         for (task, row) in &self.tasks {
             let cells: Vec<String> = methods.iter().map(|m| cell(row.get(*m))).collect();
@@ -159,6 +151,17 @@ impl Versus {
 }
 
 impl Difference {
+    /// `+d [+lo, +hi] p>0 p` with `decimals` decimals (p with 2), or `+d` without an interval.
+    pub(crate) fn markdown_cell(&self, decimals: usize) -> String {
+        let d = self.difference;
+        match (self.ci, self.above_zero) {
+            (Some([lo, hi]), Some(p)) => {
+                format!("{d:+.decimals$} [{lo:+.decimals$}, {hi:+.decimals$}] p>0 {p:.2}")
+            }
+            _ => format!("{d:+.decimals$}"),
+        }
+    }
+
     pub(crate) fn new(difference: f64, replicates: Vec<Option<f64>>, tasks: usize) -> Self {
         let defined: Vec<f64> = replicates.iter().flatten().copied().collect();
         let above_zero = (!defined.is_empty())

@@ -29,6 +29,7 @@ use std::fs;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
+use serde::Serialize;
 use serde_json::json;
 
 use crate::runs::{self, LeftOut, read_run};
@@ -128,10 +129,8 @@ pub struct ContinualReport {
     pub tasks: Vec<String>,
     pub methods: BTreeMap<String, MethodResult>,
     pub left_out: Vec<LeftOut>,
-    /// The reference AUC per task (mean over its seeds), where found.
-    pub reference_aucs: Vec<Option<f64>>,
-    /// The reference's AUCs per task, one a seed (what the bootstrap draws from).
-    reference: Vec<Vec<f64>>,
+    /// The reference's AUCs per task, one a seed (empty where none was found).
+    pub reference: Vec<Vec<f64>>,
     /// Every method's numbers minus a baseline method's, when asked for.
     pub versus: Option<ContinualVersus>,
 }
@@ -140,8 +139,16 @@ pub struct ContinualReport {
 #[derive(Debug, Clone)]
 pub struct ContinualVersus {
     pub baseline: String,
-    /// Per method: (success, forgetting, FT) differences; FT `None` where either has none.
-    pub methods: BTreeMap<String, [Option<Difference>; 3]>,
+    pub methods: BTreeMap<String, ContinualDifference>,
+}
+
+/// One method's success, forgetting and FT minus the baseline's.
+#[derive(Debug, Clone, Serialize)]
+pub struct ContinualDifference {
+    pub success: Difference,
+    pub forgetting: Difference,
+    /// `None` where either method has no FT on the tasks they share.
+    pub ft: Option<Difference>,
 }
 
 /// A chain's `continual_eval.csv`: the task names in order, `sr[after][j]`, and the env
@@ -322,7 +329,7 @@ pub fn analyse_continual(root: &Path, reference_root: Option<&Path>) -> Result<C
             }
         }
     }
-    let reference_aucs: Vec<Option<f64>> = reference.iter().map(|a| mean(a)).collect();
+    let reference_aucs = mean_per_task(&reference);
 
     let methods = by_method
         .into_iter()
@@ -396,10 +403,14 @@ pub fn analyse_continual(root: &Path, reference_root: Option<&Path>) -> Result<C
         tasks,
         methods,
         left_out,
-        reference_aucs,
         reference,
         versus: None,
     })
+}
+
+/// The mean of each task's values, where it has any.
+fn mean_per_task(values: &[Vec<f64>]) -> Vec<Option<f64>> {
+    values.iter().map(|v| mean(v)).collect()
 }
 
 /// The tasks a method's FT averages over: those with a forward transfer.
@@ -410,6 +421,11 @@ fn ft_tasks(ft_per_task: &[Option<f64>]) -> Vec<usize> {
 }
 
 impl ContinualReport {
+    /// The reference AUC per task (mean over its seeds), where found.
+    pub fn reference_aucs(&self) -> Vec<Option<f64>> {
+        mean_per_task(&self.reference)
+    }
+
     /// Compares every other method with `baseline`: success, forgetting and FT minus the
     /// baseline's, each with the 90% bootstrap interval of the difference (both methods'
     /// chains drawn in each replicate, the reference's seeds once for both FTs). FT's
@@ -440,14 +456,15 @@ impl ContinualReport {
                 },
             ];
             let r = bootstrap::replicates(&samples, &self.reference, RESAMPLES, BOOTSTRAP_SEED);
-            let difference = |point: f64, value: fn(&Replicate) -> Option<f64>| {
+            let difference = |point: f64, value: fn(&Replicate) -> Option<f64>, tasks: usize| {
                 let replicates = r[0]
                     .iter()
                     .zip(&r[1])
                     .map(|(a, b)| Some(value(a)? - value(b)?))
                     .collect();
-                Difference::new(point, replicates, self.tasks.len())
+                Difference::new(point, replicates, tasks)
             };
+            let all = self.tasks.len();
             let ft_mean = |per_task: &[Option<f64>]| {
                 mean(
                     &shared
@@ -457,22 +474,20 @@ impl ContinualReport {
                 )
             };
             let ft = match (ft_mean(&m.ft_per_task), ft_mean(&base.ft_per_task)) {
-                (Some(a), Some(b)) => {
-                    let mut d = difference(a - b, |r| r.ft);
-                    d.tasks = shared.len();
-                    Some(d)
-                }
+                (Some(a), Some(b)) => Some(difference(a - b, |r| r.ft, shared.len())),
                 _ => None,
             };
             methods.insert(
                 name.clone(),
-                [
-                    Some(difference(m.success - base.success, |r| Some(r.success))),
-                    Some(difference(m.forgetting - base.forgetting, |r| {
-                        Some(r.forgetting)
-                    })),
+                ContinualDifference {
+                    success: difference(m.success - base.success, |r| Some(r.success), all),
+                    forgetting: difference(
+                        m.forgetting - base.forgetting,
+                        |r| Some(r.forgetting),
+                        all,
+                    ),
                     ft,
-                ],
+                },
             );
         }
         self.versus = Some(ContinualVersus {
@@ -510,24 +525,14 @@ impl ContinualReport {
             .collect();
         let mut out = json!({
             "tasks": self.tasks,
-            "reference_auc": self.reference_aucs,
+            "reference_auc": self.reference_aucs(),
             "methods": methods,
             "left_out": self.left_out.iter().map(|l| json!({
                 "dir": l.dir.display().to_string(), "reason": l.reason
             })).collect::<Vec<_>>(),
         });
         if let Some(v) = &self.versus {
-            let methods: serde_json::Map<String, serde_json::Value> = v
-                .methods
-                .iter()
-                .map(|(name, [success, forgetting, ft])| {
-                    (
-                        name.clone(),
-                        json!({"success": success, "forgetting": forgetting, "ft": ft}),
-                    )
-                })
-                .collect();
-            out["versus"] = json!({"baseline": v.baseline, "methods": methods});
+            out["versus"] = json!({"baseline": v.baseline, "methods": v.methods});
         }
         out
     }
@@ -539,7 +544,7 @@ impl ContinualReport {
             .iter()
             .map(|l| format!("left out {}: {}", l.dir.display(), l.reason))
             .collect();
-        for (task, r) in self.tasks.iter().zip(&self.reference_aucs) {
+        for (task, r) in self.tasks.iter().zip(self.reference_aucs()) {
             if r.is_none() {
                 w.push(format!(
                     "task {task} has no finished single-task `sac` reference run of the same \
@@ -596,27 +601,18 @@ impl ContinualReport {
             ));
         }
         if let Some(v) = &self.versus {
-            let cell = |d: &Option<Difference>| match d {
-                None => "–".to_owned(),
-                Some(d) => match (d.ci, d.above_zero) {
-                    (Some([lo, hi]), Some(p)) => {
-                        format!("{:+.2} [{lo:+.2}, {hi:+.2}] p>0 {p:.2}", d.difference)
-                    }
-                    _ => format!("{:+.2}", d.difference),
-                },
-            };
             s.push_str(&format!(
                 "\n## Minus `{}`'s\n\nEach method's numbers minus `{}`'s, with the 90% \
                  bootstrap interval of the difference; p>0 = share of the resamples above 0.\n\n\
                  | method | success | forgetting | FT |\n|---|---|---|---|\n",
                 v.baseline, v.baseline
             ));
-            for (name, [success, forgetting, ft]) in &v.methods {
+            for (name, d) in &v.methods {
                 s.push_str(&format!(
                     "| {name} | {} | {} | {} |\n",
-                    cell(success),
-                    cell(forgetting),
-                    cell(ft)
+                    d.success.markdown_cell(2),
+                    d.forgetting.markdown_cell(2),
+                    d.ft.as_ref().map_or("–".into(), |d| d.markdown_cell(2))
                 ));
             }
         }
@@ -744,7 +740,7 @@ mod tests {
         assert!(is_continual(root));
         let report = analyse_continual(root, None).unwrap();
         assert_eq!(report.tasks, ["reach-v3", "push-v3"]);
-        assert_eq!(report.reference_aucs, [Some(0.5), Some(0.25)]);
+        assert_eq!(report.reference_aucs(), [Some(0.5), Some(0.25)]);
         let f = &report.methods["finetune"];
         assert_eq!(f.seeds, [1, 2]);
         // Seed 1: (0.2 + 0.6) / 2 = 0.4; seed 2: (0.4 + 1.0) / 2 = 0.7.
@@ -784,8 +780,8 @@ mod tests {
         report.compare_with("packnet").unwrap();
         let versus = report.versus.as_ref().unwrap();
         assert!(!versus.methods.contains_key("packnet"));
-        let [success, forgetting, ft] = &versus.methods["finetune"];
-        let success = success.as_ref().unwrap();
+        let finetune = &versus.methods["finetune"];
+        let success = &finetune.success;
         // 0.55 − 0.6; packnet's one chain and the references' one seed do not move.
         assert!((success.difference + 0.05).abs() < 1e-12);
         let [lo, hi] = success.ci.unwrap();
@@ -794,10 +790,11 @@ mod tests {
             "{lo} {hi}"
         );
         assert!((success.above_zero.unwrap() - 0.25).abs() < 0.02);
-        assert!((forgetting.as_ref().unwrap().difference - 0.3).abs() < 1e-12);
+        assert!((finetune.forgetting.difference - 0.3).abs() < 1e-12);
         // FT: finetune 1/3; packnet (0.5 + (0 − 0.25) / 0.75) / 2 = 1/12.
-        let ft = ft.as_ref().unwrap();
+        let ft = finetune.ft.as_ref().unwrap();
         assert!((ft.difference - 0.25).abs() < 1e-12 && ft.tasks == 2);
+        assert_eq!(finetune.success.tasks, 2);
         let json = report.to_json();
         for key in [
             "success",
