@@ -148,6 +148,22 @@ fn report_json_has_forward_transfer_with_intervals() {
     assert!(close(&json["average"]["iob"], 0.5), "{json}");
     assert!(json["average"].get("sac").is_none());
 
+    // Where training stood at the end: every row logs α 0.2 and entropy −3.5, no KL; the
+    // three finished IOB runs share one α, so ρ(α, AUC) has no order to rank.
+    let end = &json["end_state"];
+    let iob_end = &end["tasks"]["push-v3"]["iob"];
+    assert_eq!(iob_end["runs"], 3, "{end}");
+    assert!(close(&iob_end["alpha"], 0.2) && close(&iob_end["late_alpha"], 0.2));
+    assert!(
+        close(&iob_end["entropy"], -3.5) && iob_end["kl"].is_null(),
+        "{end}"
+    );
+    assert_eq!(end["ranks"]["push-v3"]["runs"], 3);
+    assert!(
+        end["ranks"]["push-v3"]["late_alpha_vs_auc"].is_null(),
+        "{end}"
+    );
+
     assert!(stderr.contains("push-v3/iob/seed-4"), "{stderr}");
     let left_out = json["left_out"].as_array().unwrap();
     assert_eq!(left_out.len(), 1);
@@ -309,6 +325,11 @@ fn report_writes_markdown_and_figures() {
         "{md}"
     );
     assert!(md.contains("push-v3/iob/seed-4"), "{md}");
+    assert!(md.contains("## Training state at the end"), "{md}");
+    assert!(
+        md.contains("| push-v3 | iob | 3 | 0.200 (0.200–0.200) | 0.200 | -3.50 | – | – |"),
+        "{md}"
+    );
     let json: serde_json::Value =
         serde_json::from_slice(&fs::read(report_dir.join("report.json")).unwrap()).unwrap();
     assert!(close(&json["average"]["iob"], 0.5));

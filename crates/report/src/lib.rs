@@ -19,10 +19,13 @@
 //! - Learning-curve bands: 90% Student-t interval of the mean over seeds.
 //! - With a baseline method ([`Report::compare_with`]): each method's FT minus the
 //!   baseline's, with a bootstrap interval of the difference ([`versus`]).
+//! - Where training stood at the end ([`end_state`]): median α, entropy, mean Q and KL per
+//!   (task, method), and Spearman's ρ of α and of the KL against AUC over the guided runs.
 //!
 //! A continual results folder (`iob continual run`) has its own report, [`continual`].
 
 pub mod continual;
+pub mod end_state;
 pub mod plots;
 pub mod runs;
 pub mod stats;
@@ -35,6 +38,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 
 pub use continual::{ContinualReport, analyse_continual, is_continual};
+pub use end_state::EndStates;
 pub use runs::{LeftOut, Run};
 pub use summary::{Groups, Summary};
 pub use versus::Versus;
@@ -46,6 +50,8 @@ pub struct Report {
     /// Finished runs by task and method.
     pub groups: Groups,
     pub summary: Summary,
+    /// Where training stood at the end of the finished runs.
+    pub end_states: EndStates,
     /// Every method's FT against a baseline's, when asked for.
     pub versus: Option<Versus>,
 }
@@ -114,10 +120,12 @@ pub fn analyse(
         }
     }
     let summary = Summary::compute(&groups, reference, left_out);
+    let end_states = EndStates::compute(&groups, reference);
     Ok(Report {
         root: root.to_owned(),
         groups,
         summary,
+        end_states,
         versus: None,
     })
 }
@@ -130,9 +138,11 @@ impl Report {
         Ok(())
     }
 
-    /// The summary's JSON, with `"versus"` when a baseline was compared with.
+    /// The summary's JSON, with `"end_state"` (see [`EndStates`]), and `"versus"` when a
+    /// baseline was compared with.
     pub fn to_json(&self) -> serde_json::Value {
         let mut json = self.summary.to_json();
+        json["end_state"] = serde_json::to_value(&self.end_states).expect("plain numbers");
         if let Some(versus) = &self.versus {
             json["versus"] = versus.to_json();
         }
@@ -191,6 +201,10 @@ impl Report {
         if let Some(versus) = &self.versus {
             markdown.push('\n');
             markdown.push_str(&versus.markdown());
+        }
+        if !self.end_states.is_empty() {
+            markdown.push('\n');
+            markdown.push_str(&self.end_states.markdown(&self.summary.reference));
         }
         let write = |name: &str, bytes: &[u8]| {
             let path = out.join(name);

@@ -1,5 +1,6 @@
-//! Finding and reading run folders: the few config keys, the evaluations and the guidance
-//! fractions a report needs, and whether each run finished.
+//! Finding and reading run folders: the few config keys, the evaluations, the guidance
+//! fractions and the training state at the end that a report needs, and whether each run
+//! finished.
 
 use std::collections::BTreeMap;
 use std::fs;
@@ -24,6 +25,20 @@ pub struct GuidanceLog {
     pub rows: Vec<(u64, Vec<f64>)>,
 }
 
+/// Where a run's training stood at its end, from `updates.csv`: the last row, and α over
+/// the second half of the budget (what eq. 6's −α log π term weighed while the policy was
+/// being shaped). Fields are `None` when the log has no such column.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EndState {
+    pub alpha: f64,
+    /// Mean α over the rows at env steps past half of `total_env_steps`.
+    pub late_alpha: f64,
+    pub entropy: Option<f64>,
+    pub q_mean: Option<f64>,
+    /// KL(π_tar‖π_g) of eq. 7 (0 for SAC, which logs no guidance).
+    pub kl: Option<f64>,
+}
+
 /// A run folder that could be read.
 #[derive(Debug, Clone)]
 pub struct Run {
@@ -37,6 +52,8 @@ pub struct Run {
     pub evaluations: Vec<Evaluation>,
     /// `None` when `updates.csv` has no guidance columns (SAC) or is missing.
     pub guidance: Option<GuidanceLog>,
+    /// `None` when `updates.csv` is missing, empty or has no `alpha` column.
+    pub end_state: Option<EndState>,
     /// `None` when the run finished; otherwise why it counts as unfinished.
     pub unfinished: Option<String>,
 }
@@ -127,10 +144,14 @@ pub fn read_run(dir: &Path) -> Result<Run> {
         Vec::new()
     };
     let updates_path = dir.join("updates.csv");
-    let guidance = if updates_path.is_file() {
-        read_guidance(&updates_path)?
+    let (guidance, end_state) = if updates_path.is_file() {
+        let updates = read_csv(&updates_path)?;
+        (
+            read_guidance(&updates_path, &updates)?,
+            read_end_state(&updates, config.total_env_steps),
+        )
     } else {
-        None
+        (None, None)
     };
     let summary = read_summary(&dir.join("summary.json"))?;
     let last_eval = evaluations.last().map(|e| e.env_step);
@@ -159,6 +180,7 @@ pub fn read_run(dir: &Path) -> Result<Run> {
         total_env_steps: config.total_env_steps,
         evaluations,
         guidance,
+        end_state,
         unfinished,
     })
 }
@@ -249,8 +271,7 @@ fn read_summary(path: &Path) -> Result<Option<SummaryKeys>> {
     }))
 }
 
-fn read_guidance(path: &Path) -> Result<Option<GuidanceLog>> {
-    let table = read_csv(path)?;
+fn read_guidance(path: &Path, table: &NumericCsv) -> Result<Option<GuidanceLog>> {
     let step = table.column(path, "env_step")?;
     let columns: Vec<(usize, String)> = table
         .header
@@ -276,6 +297,25 @@ fn read_guidance(path: &Path) -> Result<Option<GuidanceLog>> {
             .filter(|(_, fractions)| fractions.iter().sum::<f64>() > 0.0)
             .collect(),
     }))
+}
+
+fn read_end_state(table: &NumericCsv, total_env_steps: u64) -> Option<EndState> {
+    let find = |name: &str| table.header.iter().position(|h| h == name);
+    let (alpha, step) = (find("alpha")?, find("env_step")?);
+    let last = table.rows.last()?;
+    let late: Vec<f64> = table
+        .rows
+        .iter()
+        .filter(|r| 2 * (r[step] as u64) > total_env_steps)
+        .map(|r| r[alpha])
+        .collect();
+    Some(EndState {
+        alpha: last[alpha],
+        late_alpha: crate::stats::mean(&late).unwrap_or(last[alpha]),
+        entropy: find("entropy").map(|i| last[i]),
+        q_mean: find("q_mean").map(|i| last[i]),
+        kl: find("kl").map(|i| last[i]),
+    })
 }
 
 /// A numeric CSV as the run folder's `CsvLog` writes it: one header line, then rows of
@@ -401,6 +441,9 @@ mod tests {
         let guidance = run.guidance.unwrap();
         assert_eq!(guidance.candidates, ["reach-v3", "target"]);
         assert_eq!(guidance.rows, vec![(100, vec![0.25, 0.75])]);
+        // No row past half of the 300-step budget: late α falls back to the last row's.
+        let end = run.end_state.unwrap();
+        assert_eq!((end.alpha, end.late_alpha, end.entropy), (0.1, 0.1, None));
 
         write(
             d,
@@ -433,6 +476,29 @@ mod tests {
 
         write(d, "experiment.json", r#"{"method": "iob-6src", "seed": 4}"#);
         assert_eq!(read_run(d).unwrap().method, "iob-6src");
+    }
+
+    #[test]
+    fn the_end_state_is_the_last_row_and_alpha_over_the_second_half() {
+        let dir = tempfile::tempdir().unwrap();
+        let d = dir.path();
+        write(d, "config.toml", &config("reach-v3", "sac", 1, 400));
+        write(
+            d,
+            "updates.csv",
+            "env_step,alpha,entropy,q_mean,kl\n100,0.9,1,2,0\n200,0.5,0,3,0\n\
+             300,0.4,-1,4,0.5\n400,0.2,-2,5,0.25\n",
+        );
+        let end = read_run(d).unwrap().end_state.unwrap();
+        assert_eq!(end.alpha, 0.2);
+        assert!((end.late_alpha - 0.3).abs() < 1e-12, "{end:?}");
+        assert_eq!(
+            (end.entropy, end.q_mean, end.kl),
+            (Some(-2.0), Some(5.0), Some(0.25))
+        );
+
+        write(d, "updates.csv", "env_step,critic_loss\n100,1\n");
+        assert_eq!(read_run(d).unwrap().end_state, None);
     }
 
     #[test]

@@ -50,6 +50,52 @@ pub fn mean(values: &[f64]) -> Option<f64> {
     (!values.is_empty()).then(|| values.iter().sum::<f64>() / values.len() as f64)
 }
 
+/// The median (the mean of the two middle values for an even count); `None` when empty.
+pub fn median(values: &[f64]) -> Option<f64> {
+    let mut sorted = values.to_vec();
+    sorted.sort_unstable_by(f64::total_cmp);
+    let n = sorted.len();
+    match n {
+        0 => None,
+        _ if n % 2 == 1 => Some(sorted[n / 2]),
+        _ => Some((sorted[n / 2 - 1] + sorted[n / 2]) / 2.0),
+    }
+}
+
+/// Spearman's rank correlation of paired samples: Pearson's correlation of their ranks,
+/// ties given their mean rank. `None` for fewer than three pairs, unequal lengths, or a
+/// side whose values are all equal (no order to correlate).
+pub fn spearman(xs: &[f64], ys: &[f64]) -> Option<f64> {
+    if xs.len() != ys.len() || xs.len() < 3 {
+        return None;
+    }
+    let (rx, ry) = (ranks(xs), ranks(ys));
+    let (mx, my) = (mean(&rx)?, mean(&ry)?);
+    let covariance: f64 = rx.iter().zip(&ry).map(|(a, b)| (a - mx) * (b - my)).sum();
+    let spread = |r: &[f64], m: f64| r.iter().map(|v| (v - m).powi(2)).sum::<f64>().sqrt();
+    let scale = spread(&rx, mx) * spread(&ry, my);
+    (scale > 0.0).then(|| covariance / scale)
+}
+
+/// Ranks from 0, ties sharing the mean of the ranks they span.
+fn ranks(values: &[f64]) -> Vec<f64> {
+    let mut order: Vec<usize> = (0..values.len()).collect();
+    order.sort_unstable_by(|&a, &b| values[a].total_cmp(&values[b]));
+    let mut ranks = vec![0.0; values.len()];
+    let mut start = 0;
+    while start < order.len() {
+        let mut end = start;
+        while end + 1 < order.len() && values[order[end + 1]] == values[order[start]] {
+            end += 1;
+        }
+        for &i in &order[start..=end] {
+            ranks[i] = (start + end) as f64 / 2.0;
+        }
+        start = end + 1;
+    }
+    ranks
+}
+
 /// Bootstrap replicates of an average over tasks, from each task's replicates (all of
 /// length [`RESAMPLES`]): tasks are independent, so the mean of the k-th replicate of every
 /// task is a replicate of the average; one undefined on any task is undefined.
@@ -328,5 +374,23 @@ mod tests {
         assert_eq!(average[2], Some(1.5));
         assert_eq!(average[3], None);
         assert_eq!(average[RESAMPLES - 1], Some(RESAMPLES as f64 / 2.0));
+    }
+
+    #[test]
+    fn median_and_spearman() {
+        assert_eq!(median(&[]), None);
+        assert_eq!(median(&[3.0, 1.0, 2.0]), Some(2.0));
+        assert_eq!(median(&[4.0, 1.0, 3.0, 2.0]), Some(2.5));
+
+        let close = |rho: Option<f64>, want: f64| (rho.unwrap() - want).abs() < 1e-12;
+        assert!(close(spearman(&[1.0, 2.0, 3.0], &[10.0, 20.0, 90.0]), 1.0));
+        assert!(close(spearman(&[1.0, 2.0, 3.0], &[5.0, 4.0, -1.0]), -1.0));
+        // Ties share their mean rank: x ranks 0, 1.5, 1.5, 3 against y ranks 0, 1, 2, 3.
+        let rho = spearman(&[0.1, 0.5, 0.5, 0.9], &[1.0, 2.0, 3.0, 4.0]).unwrap();
+        assert!((rho - 4.5 / (4.5f64 * 5.0).sqrt()).abs() < 1e-12, "{rho}");
+        // Nothing to rank: a constant side, too few pairs, unequal lengths.
+        assert_eq!(spearman(&[0.0, 0.0, 0.0], &[1.0, 2.0, 3.0]), None);
+        assert_eq!(spearman(&[1.0, 2.0], &[1.0, 2.0]), None);
+        assert_eq!(spearman(&[1.0, 2.0, 3.0], &[1.0, 2.0]), None);
     }
 }

@@ -295,6 +295,7 @@ mod tests {
                 },
             ],
             guidance: None,
+            end_state: None,
             unfinished: None,
         }
     }
