@@ -311,7 +311,11 @@ fn read_end_state(table: &NumericCsv, total_env_steps: u64) -> Option<EndState> 
         .collect();
     Some(EndState {
         alpha: last[alpha],
-        late_alpha: crate::stats::mean(&late).unwrap_or(last[alpha]),
+        late_alpha: if late.is_empty() {
+            last[alpha]
+        } else {
+            late.iter().sum::<f64>() / late.len() as f64
+        },
         entropy: find("entropy").map(|i| last[i]),
         q_mean: find("q_mean").map(|i| last[i]),
         kl: find("kl").map(|i| last[i]),
