@@ -11,7 +11,7 @@
 //! env step, which gates the random phase and the guidance, is the replay's count of
 //! inserted transitions, passed in by the caller.
 
-use iob_config::{AgentConfig, BetaMode};
+use iob_config::{AgentConfig, BetaMode, KlForm};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use tch::{Device, Kind, Tensor};
@@ -609,7 +609,10 @@ impl Agent {
             fractions = guidance::selection_fractions(&g.choice, c as usize);
             margin = Some(guidance::score_margin(&g.score));
             // eq. 7: L_actor + E_s[β_s KL(π_tar(·|s) || π_g(·|s))].
-            let kl = pi.kl(&g.policy);
+            let kl = match self.cfg.kl_form {
+                KlForm::Full => pi.kl(&g.policy),
+                KlForm::Mean => pi.kl_mean_term(&g.policy),
+            };
             kl_value = Some(kl.mean(Kind::Float).double_value(&[]));
             let regulariser = match self.cfg.beta_mode {
                 BetaMode::Constant => {

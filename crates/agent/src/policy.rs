@@ -72,6 +72,16 @@ impl TanhGaussian {
             tch::Kind::Float,
         )
     }
+
+    /// The term of [`Self::kl`] in the means alone, Σ_j ½ ((μ_j − μ'_j) / σ'_j)², per row.
+    /// Its gradient in `self`'s mean equals the full KL's; it has none in `self`'s σ.
+    pub fn kl_mean_term(&self, other: &TanhGaussian) -> Tensor {
+        (((&self.mean - &other.mean) * (-&other.log_std).exp()).square() * 0.5).sum_dim_intlist(
+            -1,
+            false,
+            tch::Kind::Float,
+        )
+    }
 }
 
 #[cfg(test)]
@@ -216,5 +226,39 @@ mod tests {
         assert!(kl.double_value(&[]).abs() < 1e-7);
         let g = Tensor::run_backward(&[kl], &[&pm_t], false, false);
         assert!(g[0].abs().max().double_value(&[]) < 1e-7);
+    }
+
+    #[test]
+    fn kl_mean_term_has_the_full_kls_pull_on_the_mean_and_none_on_sigma() {
+        let mean = t(&[0.3, -1.0, 0.0]).view([1, 3]).set_requires_grad(true);
+        let log_std = t(&[-0.5, 0.2, 0.0]).view([1, 3]).set_requires_grad(true);
+        let p = TanhGaussian {
+            mean: mean.shallow_clone(),
+            log_std: log_std.shallow_clone(),
+        };
+        let q = TanhGaussian {
+            mean: t(&[-0.2, -0.5, 1.0]).view([1, 3]),
+            log_std: t(&[0.1, -0.4, 0.3]).view([1, 3]),
+        };
+        let (qm, qs) = ([-0.2f64, -0.5, 1.0], [0.1f64, -0.4, 0.3]);
+        let expected: f64 = [0.3f64, -1.0, 0.0]
+            .iter()
+            .zip(qm.iter().zip(&qs))
+            .map(|(m, (mq, sq))| 0.5 * ((m - mq) / sq.exp()).powi(2))
+            .sum();
+        let term = p.kl_mean_term(&q).sum(Kind::Float);
+        assert!((term.double_value(&[]) - expected).abs() < 1e-5);
+        let g_term = Tensor::run_backward(&[&term], &[&mean, &log_std], false, true);
+        let g_full = Tensor::run_backward(&[p.kl(&q).sum(Kind::Float)], &[&mean], false, false);
+        assert!((&g_term[0] - &g_full[0]).abs().max().double_value(&[]) < 1e-6);
+        // undefined (no path) or zero: σ gets no gradient from the mean term.
+        assert!(!g_term[1].defined() || g_term[1].abs().max().double_value(&[]) == 0.0);
+        // With equal σ the two forms are the same number.
+        let same_sigma = TanhGaussian {
+            mean: q.mean.shallow_clone(),
+            log_std: p.log_std.detach(),
+        };
+        let (a, b) = (p.kl(&same_sigma), p.kl_mean_term(&same_sigma));
+        assert!((a - b).abs().max().double_value(&[]) < 1e-6);
     }
 }

@@ -281,6 +281,20 @@ pub enum BetaMode {
     Constant,
 }
 
+/// Which part of KL(π_tar ‖ π_g) eq. 7 adds to the actor loss.
+///
+/// `Full`: the whole KL between the two Gaussians (the paper). `Mean`: only its term in
+/// the means, Σ_j (μ_tar,j − μ_g,j)² / (2 σ_g,j²). Its gradient in π_tar's mean is the full
+/// KL's, and it has none in π_tar's σ: the KL no longer pulls the target policy's entropy
+/// toward a narrow source's, so the entropy is left to α alone. A departure.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum KlForm {
+    #[default]
+    Full,
+    Mean,
+}
+
 /// The agent's hyper-parameters (paper, Table 1 and section 4).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -315,6 +329,8 @@ pub struct AgentConfig {
     pub beta_mode: BetaMode,
     /// Cap of the state-dependent weight, relative to |score(π_tar)| (`advantage` mode).
     pub beta_cap: f64,
+    /// `full` (the paper's KL of eq. 7) or `mean` (its term in the means only; see `KlForm`).
+    pub kl_form: KlForm,
     /// Probability ε that Behavior-π acts from the guidance policy (Algorithm 1).
     pub epsilon: f64,
     /// Environment steps the guidance policy chosen at a state acts for (IOB's Behavior-π).
@@ -391,6 +407,7 @@ impl Default for AgentConfig {
             beta: 30.0,
             beta_mode: BetaMode::Advantage,
             beta_cap: 3e-3,
+            kl_form: KlForm::Full,
             epsilon: 0.2,
             guidance_hold: 1,
             guidance_samples: 5,

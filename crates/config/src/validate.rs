@@ -297,6 +297,14 @@ impl AgentConfig {
             ),
         )?;
         check(
+            self.kl_form == crate::KlForm::Full || self.algorithm.uses_guidance(),
+            "agent.kl_form",
+            format!(
+                "only CUP and IOB add eq. 7's KL to the actor loss; {:?} has none (remove the key)",
+                self.algorithm
+            ),
+        )?;
+        check(
             self.guidance_samples >= 1,
             "agent.guidance_samples",
             "must be at least 1",
@@ -444,6 +452,20 @@ mod tests {
         .unwrap_err();
         assert!(
             err.contains("`agent.guidance_hold`") && err.contains("Cup"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn kl_form_parses_and_is_refused_where_there_is_no_kl() {
+        assert_eq!(parse(SOURCES).unwrap().agent.kl_form, crate::KlForm::Full);
+        let c = parse(&format!("{SOURCES}[agent]\nkl_form = \"mean\"\n")).unwrap();
+        assert_eq!(c.agent.kl_form, crate::KlForm::Mean);
+        let err = parse(&format!("{SOURCES}[agent]\nkl_form = \"sigma\"\n")).unwrap_err();
+        assert!(err.contains("sigma") && err.contains("mean"), "{err}");
+        let err = parse("[agent]\nalgorithm = \"sac\"\nkl_form = \"mean\"\n").unwrap_err();
+        assert!(
+            err.contains("`agent.kl_form`") && err.contains("Sac"),
             "{err}"
         );
     }
