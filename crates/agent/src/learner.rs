@@ -632,7 +632,9 @@ impl Agent {
                     (w * kl / a as f64).mean(Kind::Float)
                 }
             };
-            actor_loss += regulariser * self.cfg.beta;
+            // Not `+=`: tch adds in place, and `actor_loss` shares `sac_loss`'s storage,
+            // so the logged SAC part would take on the regulariser.
+            actor_loss = &actor_loss + regulariser * self.cfg.beta;
             laps.lap(|p| &mut p.guidance);
         }
         // Line 18.

@@ -617,3 +617,29 @@ fn a_held_guidance_choice_acts_for_k_steps_and_ends_with_its_episode() {
         "after {after_end} episode ends, {rate} of next steps guided"
     );
 }
+
+#[test]
+fn the_mean_only_kl_is_the_full_kl_less_its_sigma_terms() {
+    // Same seed, same replay, same first minibatch and guidance choice: the two forms see
+    // the same π_tar and π_g, and KL = mean term + Σ ½(r² − 1) − ln r with r = σ_tar / σ_g,
+    // a sum of terms ≥ 0, so the mean-only value is below the full one wherever σ's differ.
+    let first_update = |form: iob_config::KlForm| {
+        let mut cfg = small_cfg(Algorithm::Cup);
+        cfg.kl_form = form;
+        // One gradient update, so that both read the same networks.
+        cfg.updates_per_step = 1.0;
+        let mut a = agent(&cfg, 3);
+        let mut replay = a.new_replay();
+        fill(&mut a, &mut replay, 600, 5);
+        updates(&mut a, &replay, 1).remove(0)
+    };
+    let full = first_update(iob_config::KlForm::Full);
+    let mean = first_update(iob_config::KlForm::Mean);
+    assert_eq!(full.sac_actor_loss, mean.sac_actor_loss);
+    assert_eq!(full.guidance_fractions, mean.guidance_fractions);
+    let (kl_full, kl_mean) = (full.kl.unwrap(), mean.kl.unwrap());
+    assert!(
+        0.0 <= kl_mean && kl_mean < kl_full,
+        "mean-only KL {kl_mean} vs full {kl_full}"
+    );
+}
