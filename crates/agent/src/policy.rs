@@ -65,22 +65,20 @@ impl TanhGaussian {
     /// between the pre-tanh Gaussians (KL is invariant under invertible maps); eq. 7 uses it.
     pub fn kl(&self, other: &TanhGaussian) -> Tensor {
         let var_ratio = (&self.log_std - &other.log_std).exp().square();
-        let mean_term = ((&self.mean - &other.mean) * (-&other.log_std).exp()).square();
-        ((var_ratio + mean_term) * 0.5 - 0.5 + &other.log_std - &self.log_std).sum_dim_intlist(
-            -1,
-            false,
-            tch::Kind::Float,
-        )
+        ((var_ratio + self.standardised_mean_gap_sq(other)) * 0.5 - 0.5 + &other.log_std
+            - &self.log_std)
+            .sum_dim_intlist(-1, false, tch::Kind::Float)
     }
 
     /// The term of [`Self::kl`] in the means alone, Σ_j ½ ((μ_j − μ'_j) / σ'_j)², per row.
     /// Its gradient in `self`'s mean equals the full KL's; it has none in `self`'s σ.
     pub fn kl_mean_term(&self, other: &TanhGaussian) -> Tensor {
-        (((&self.mean - &other.mean) * (-&other.log_std).exp()).square() * 0.5).sum_dim_intlist(
-            -1,
-            false,
-            tch::Kind::Float,
-        )
+        (self.standardised_mean_gap_sq(other) * 0.5).sum_dim_intlist(-1, false, tch::Kind::Float)
+    }
+
+    /// ((μ − μ') / σ')² per action dimension: the KL's mean term before its ½ and sum.
+    fn standardised_mean_gap_sq(&self, other: &TanhGaussian) -> Tensor {
+        ((&self.mean - &other.mean) * (-&other.log_std).exp()).square()
     }
 }
 
