@@ -326,11 +326,12 @@ impl ContinualSuite {
         };
         set(&mut table, "agent", "algorithm", algorithm.into())?;
         if method == ContinualMethod::PacknetIob && !guided {
-            // PackNet+IOB's first task is SAC, without sources to hold a choice among (SAC
-            // refuses the key): its `guidance_hold` holds from the second task on. For the
-            // SAC methods the key stays, and is refused.
+            // PackNet+IOB's first task is SAC, without sources to hold a choice among or a
+            // KL to shape (SAC refuses both keys): its `guidance_hold` and `kl_form` hold
+            // from the second task on. For the SAC methods the keys stay, and are refused.
             if let Some(agent) = table.get_mut("agent").and_then(|a| a.as_table_mut()) {
                 agent.remove("guidance_hold");
+                agent.remove("kl_form");
             }
         }
         let sources: Vec<toml::Value> = if guided {
@@ -492,27 +493,30 @@ mod tests {
     }
 
     #[test]
-    fn packnet_iob_holds_its_guidance_from_the_second_task() {
+    fn packnet_iob_holds_its_guidance_and_kl_form_from_the_second_task() {
         let dir = tempfile::tempdir().unwrap();
         let s = suite(
             dir.path(),
-            "[method_config.packnet-iob.agent]\nguidance_hold = 10\n",
+            "[method_config.packnet-iob.agent]\nguidance_hold = 10\nkl_form = \"mean\"\n",
         )
         .unwrap();
         let first = s.resolve(ContinualMethod::PacknetIob, 1, 0).unwrap();
         assert_eq!(
-            (first.agent.algorithm, first.agent.guidance_hold),
-            (iob_config::Algorithm::Sac, 1)
+            (first.agent.algorithm, first.agent.guidance_hold, first.agent.kl_form),
+            (iob_config::Algorithm::Sac, 1, iob_config::KlForm::Full)
         );
         let second = s.resolve(ContinualMethod::PacknetIob, 1, 1).unwrap();
         assert_eq!(
-            (second.agent.algorithm, second.agent.guidance_hold),
-            (iob_config::Algorithm::Iob, 10)
+            (second.agent.algorithm, second.agent.guidance_hold, second.agent.kl_form),
+            (iob_config::Algorithm::Iob, 10, iob_config::KlForm::Mean)
         );
-        // The suite-wide `[config]` still may not hold SAC methods' guidance.
-        let s = suite(dir.path(), "[config.agent]\nguidance_hold = 10\n").unwrap();
-        let err = s.resolve(ContinualMethod::Packnet, 1, 1).unwrap_err();
-        assert!(format!("{err:#}").contains("guidance_hold"), "{err:#}");
+        // The suite-wide `[config]` still may not hold SAC methods' guidance or KL form.
+        for key in ["guidance_hold = 10", "kl_form = \"mean\""] {
+            let s = suite(dir.path(), &format!("[config.agent]\n{key}\n")).unwrap();
+            let err = s.resolve(ContinualMethod::Packnet, 1, 1).unwrap_err();
+            let name = key.split(' ').next().unwrap();
+            assert!(format!("{err:#}").contains(name), "{err:#}");
+        }
     }
 
     #[test]
