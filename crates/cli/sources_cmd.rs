@@ -89,6 +89,11 @@ pub enum SourcesCommand {
         episodes: usize,
         #[arg(long, default_value_t = 0)]
         seed: u64,
+        /// Scripted sources only: act with the script's action clipped to ±CLIP, the
+        /// deterministic action of a `kind = "scripted"` source with `clip = CLIP`
+        /// (without it, the script as Meta-World runs it, clipped to ±1).
+        #[arg(long)]
+        clip: Option<f64>,
         /// Print one JSON object {task, source, episodes, success_rate, mean_return}.
         #[arg(long)]
         json: bool,
@@ -216,9 +221,10 @@ pub fn run(cmd: SourcesCommand) -> Result<()> {
             task,
             episodes,
             seed,
+            clip,
             json,
         } => {
-            let r = eval_source(&source, &task, episodes, seed)
+            let r = eval_source(&source, &task, episodes, seed, clip)
                 .with_context(|| format!("evaluating {source} on {task} failed"))?;
             if json {
                 println!("{}", serde_json::to_string(&r)?);

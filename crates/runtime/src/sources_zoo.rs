@@ -198,17 +198,45 @@ pub struct SourceEval {
 
 /// `iob sources eval`: runs `source` (a file written by `iob`, or `scripted:TASK`)
 /// deterministically on `task` for `episodes` episodes seeded `seed`.
-pub fn eval_source(source: &str, task: &str, episodes: usize, seed: u64) -> Result<SourceEval> {
+///
+/// `clip` (scripted sources only) acts with the script's action clipped to ±clip: the
+/// deterministic action tanh(atanh(clip(a, ±c))) of a `kind = "scripted"` source with
+/// `clip = c`. Without it the script acts as Meta-World's does (clipped to ±1).
+pub fn eval_source(
+    source: &str,
+    task: &str,
+    episodes: usize,
+    seed: u64,
+    clip: Option<f64>,
+) -> Result<SourceEval> {
     // One state at a time: a libtorch thread pool only adds contention.
     iob_agent::set_threads(1);
+    if let Some(c) = clip {
+        if !source.starts_with("scripted:") {
+            bail!(
+                "--clip {c} applies to scripted sources only (an actor file acts with tanh of its mean); drop it or pass scripted:TASK"
+            );
+        }
+        if !(c > 0.0 && c <= 1.0) {
+            bail!("--clip {c} must be in (0, 1], as a scripted source's `clip` is");
+        }
+    }
     let summary: RolloutSummary = if let Some(script_task) = source.strip_prefix("scripted:") {
-        iob_metaworld::cli::rollout(
-            task,
-            iob_metaworld::cli::PolicyKind::Scripted,
-            Some(script_task),
-            episodes,
-            seed,
-        )?
+        match clip {
+            None => iob_metaworld::cli::rollout(
+                task,
+                iob_metaworld::cli::PolicyKind::Scripted,
+                Some(script_task),
+                episodes,
+                seed,
+            )?,
+            Some(c) => {
+                let policy = iob_metaworld::policies::policy_for(script_task)?;
+                rollout_with(task, source, episodes, seed, &mut |obs| {
+                    Ok(policy.raw_action(obs).map(|a| a.clamp(-c, c)).to_vec())
+                })?
+            }
+        }
     } else {
         let actor = load_source(Path::new(source))?;
         rollout_with(task, source, episodes, seed, &mut |obs| {
@@ -343,12 +371,43 @@ mod tests {
 
     #[test]
     fn unknown_sources_and_tasks_are_named() {
-        let err = eval_source("no/such.safetensors", "push-v3", 1, 0).unwrap_err();
+        let err = eval_source("no/such.safetensors", "push-v3", 1, 0, None).unwrap_err();
         assert!(
             format!("{err:#}").contains("no/such.safetensors"),
             "{err:#}"
         );
-        let err = eval_source("scripted:fly-v3", "push-v3", 1, 0).unwrap_err();
+        let err = eval_source("scripted:fly-v3", "push-v3", 1, 0, None).unwrap_err();
         assert!(format!("{err:#}").contains("fly-v3"), "{err:#}");
+        let err = eval_source("scripted:fly-v3", "push-v3", 1, 0, Some(0.6)).unwrap_err();
+        assert!(format!("{err:#}").contains("fly-v3"), "{err:#}");
+    }
+
+    #[test]
+    fn a_clip_of_one_is_the_script_as_it_acts_and_a_tighter_one_acts_less() {
+        let plain = eval_source("scripted:reach-v3", "reach-v3", 2, 3, None).unwrap();
+        let at_one = eval_source("scripted:reach-v3", "reach-v3", 2, 3, Some(1.0)).unwrap();
+        assert_eq!(plain.success_rate, at_one.success_rate);
+        assert_eq!(plain.mean_return, at_one.mean_return);
+        // Reach's proportional controller saturates far from the goal, so at ±0.05 the hand
+        // moves a twentieth as fast and misses goals it reaches within 500 steps at ±1.
+        let tight = eval_source("scripted:reach-v3", "reach-v3", 2, 3, Some(0.05)).unwrap();
+        assert!(
+            tight.success_rate < plain.success_rate,
+            "{tight:?} {plain:?}"
+        );
+    }
+
+    #[test]
+    fn a_clip_is_refused_for_actor_files_and_outside_zero_to_one() {
+        let err =
+            eval_source("sources/push-v3.safetensors", "push-v3", 1, 0, Some(0.6)).unwrap_err();
+        assert!(
+            format!("{err:#}").contains("scripted sources only"),
+            "{err:#}"
+        );
+        for c in [0.0, 1.5, f64::NAN] {
+            let err = eval_source("scripted:push-v3", "push-v3", 1, 0, Some(c)).unwrap_err();
+            assert!(format!("{err:#}").contains("(0, 1]"), "{c}: {err:#}");
+        }
     }
 }

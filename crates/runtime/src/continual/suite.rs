@@ -502,12 +502,20 @@ mod tests {
         .unwrap();
         let first = s.resolve(ContinualMethod::PacknetIob, 1, 0).unwrap();
         assert_eq!(
-            (first.agent.algorithm, first.agent.guidance_hold, first.agent.kl_form),
+            (
+                first.agent.algorithm,
+                first.agent.guidance_hold,
+                first.agent.kl_form
+            ),
             (iob_config::Algorithm::Sac, 1, iob_config::KlForm::Full)
         );
         let second = s.resolve(ContinualMethod::PacknetIob, 1, 1).unwrap();
         assert_eq!(
-            (second.agent.algorithm, second.agent.guidance_hold, second.agent.kl_form),
+            (
+                second.agent.algorithm,
+                second.agent.guidance_hold,
+                second.agent.kl_form
+            ),
             (iob_config::Algorithm::Iob, 10, iob_config::KlForm::Mean)
         );
         // The suite-wide `[config]` still may not hold SAC methods' guidance or KL form.
