@@ -373,6 +373,7 @@ impl Behavior {
                 &noise,
                 alpha,
                 precision,
+                cfg.guidance_margin,
             );
             let choice: Vec<i64> = Vec::try_from(g.choice.to_device(Device::Cpu))?;
             for (j, &i) in rows.iter().enumerate() {

@@ -183,6 +183,7 @@ pub fn guidance_agreement(agent: &mut Agent, replay: &ReplayBuffer, batches: usi
             &noise,
             alpha,
             Precision::Fp32,
+            agent.config().guidance_margin,
         );
         let low = guidance::select(
             agent.critic_nets(),
@@ -191,6 +192,7 @@ pub fn guidance_agreement(agent: &mut Agent, replay: &ReplayBuffer, batches: usi
             &noise,
             alpha,
             Precision::Bf16,
+            agent.config().guidance_margin,
         );
         same += full
             .choice

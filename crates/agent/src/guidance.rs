@@ -158,7 +158,8 @@ pub fn mean_q(
     })
 }
 
-/// π_g(·|s) = argmax over the candidates of the eq. 6 scores.
+/// π_g(·|s) = argmax over the candidates of the eq. 6 scores (with `margin` > 0, see
+/// [`choose`]).
 pub fn select(
     critics: &Ensemble,
     obs: &Tensor,
@@ -166,10 +167,28 @@ pub fn select(
     noise: &Tensor,
     alpha: f64,
     precision: Precision,
+    margin: f64,
 ) -> Guidance {
     let score = scores(critics, obs, candidates, noise, alpha, precision);
-    let choice = score.argmax(0, false);
+    let choice = choose(&score, margin);
     gather(candidates, choice, score)
+}
+
+/// The candidate each state's guidance is, `[B]`, from the scores `[C, B]` (target policy
+/// last). `margin` 0 is eq. 6: the argmax. With `margin` m > 0 (`agent.guidance_margin`,
+/// a departure) the argmax is kept only where it beats the target policy by more than
+/// m·|score(π_tar)|; elsewhere the target policy is the guidance.
+pub fn choose(score: &Tensor, margin: f64) -> Tensor {
+    let best = score.argmax(0, false);
+    if margin == 0.0 {
+        return best;
+    }
+    tch::no_grad(|| {
+        let last = score.size()[0] - 1;
+        let target = score.get(last);
+        let clear = (score.amax(0, false) - &target).gt_tensor(&(target.abs() * margin));
+        best.where_self(&clear, &best.full_like(last))
+    })
 }
 
 /// The chosen candidate's Gaussian at each state.
@@ -190,13 +209,14 @@ pub fn gather(candidates: &TanhGaussian, choice: Tensor, score: Tensor) -> Guida
 }
 
 /// The state-dependent weight of the authors' CUP code (`agent.beta_mode = "advantage"`),
-/// `[B]`: `w(s) = min(score(π_g) − score(π_tar), cap · |score(π_tar)|)`. Zero where the
-/// target policy is the guidance (it is the argmax, so the difference is never negative).
-pub fn advantage_weight(score: &Tensor, cap: f64) -> Tensor {
+/// `[B]`: `w(s) = min(score(π_g) − score(π_tar), cap · |score(π_tar)|)`, π_g the
+/// candidate `choice` names at each state. Zero where the target policy is the guidance;
+/// never negative, as the chosen candidate is the argmax or the target policy.
+pub fn advantage_weight(score: &Tensor, choice: &Tensor, cap: f64) -> Tensor {
     tch::no_grad(|| {
         let target = score.get(score.size()[0] - 1);
-        let best = score.amax(0, false);
-        (best - &target).minimum(&(target.abs() * cap))
+        let chosen = score.gather(0, &choice.unsqueeze(0), false).squeeze_dim(0);
+        (chosen - &target).minimum(&(target.abs() * cap))
     })
 }
 
@@ -284,12 +304,38 @@ mod tests {
         // Scores [C = 3, B = 3]: source 0 wins state 0, source 1 state 1, the target state 2.
         let score =
             Tensor::from_slice(&[3.0f32, 2.0, 0.0, 1.0, 5.0, 0.0, 1.0, 4.0, 10.0]).view([3, 3]);
-        let w: Vec<f32> = Vec::try_from(advantage_weight(&score, 0.5)).unwrap();
+        let w: Vec<f32> =
+            Vec::try_from(advantage_weight(&score, &choose(&score, 0.0), 0.5)).unwrap();
         // min(best - target, 0.5 |target|): min(2, 0.5) and min(1, 2); 0 where the target wins.
         assert_eq!(w, [0.5, 1.0, 0.0]);
         // Best minus second: 2, 1 and 10.
         assert!((score_margin(&score) - 13.0 / 3.0).abs() < 1e-6);
         assert_eq!(score_margin(&score.narrow(0, 0, 1)), 0.0);
+    }
+
+    #[test]
+    fn a_margin_keeps_the_target_policy_where_a_source_wins_by_too_little() {
+        // The scores above: source 0 beats the target by 2 at state 0 (target 1), source 1
+        // by 1 at state 1 (target 4), the target wins state 2.
+        let score =
+            Tensor::from_slice(&[3.0f32, 2.0, 0.0, 1.0, 5.0, 0.0, 1.0, 4.0, 10.0]).view([3, 3]);
+        let picks = |m: f64| Vec::<i64>::try_from(choose(&score, m)).unwrap();
+        assert_eq!(picks(0.0), [0, 1, 2], "no margin: eq. 6's argmax");
+        assert_eq!(
+            picks(0.3),
+            [0, 2, 2],
+            "1 > 0.3 * 4 fails, 2 > 0.3 * 1 holds"
+        );
+        assert_eq!(picks(2.5), [2, 2, 2]);
+        // Eq. 6's argmax at margin 0 even where the scores tie (the first candidate) or are
+        // negative; a margin reads |score(π_tar)|: 0.5 > 0.1 * 2.5 holds, a tie never does.
+        let tied = Tensor::from_slice(&[-3.0f32, -2.0, -3.0, -2.5]).view([2, 2]);
+        assert_eq!(Vec::<i64>::try_from(choose(&tied, 0.0)).unwrap(), [0, 0]);
+        assert_eq!(Vec::<i64>::try_from(choose(&tied, 0.1)).unwrap(), [1, 0]);
+        // The state-dependent weight follows the choice: none where the margin kept π_tar.
+        let w: Vec<f32> =
+            Vec::try_from(advantage_weight(&score, &choose(&score, 0.3), 0.5)).unwrap();
+        assert_eq!(w, [0.5, 0.0, 0.0]);
     }
 
     #[test]
@@ -323,10 +369,10 @@ mod tests {
             ],
         );
         let noise = normal(&mut rng_for(1, 0), &[3, 200, 4, 1], Device::Cpu);
-        let greedy = select(&q, &obs, &cands, &noise, 0.0, Precision::Fp32);
+        let greedy = select(&q, &obs, &cands, &noise, 0.0, Precision::Fp32, 0.0);
         let choice: Vec<i64> = Vec::try_from(&greedy.choice).unwrap();
         assert_eq!(&choice[..3], &[0, 1, 2]);
-        let entropic = select(&q, &obs, &cands, &noise, 10.0, Precision::Fp32);
+        let entropic = select(&q, &obs, &cands, &noise, 10.0, Precision::Fp32, 0.0);
         assert_eq!(entropic.choice.int64_value(&[3]), 0);
         // π_g is the chosen candidate's Gaussian, state by state.
         let mean: Vec<f32> = Vec::try_from(greedy.policy.mean.view([-1])).unwrap();
@@ -336,7 +382,7 @@ mod tests {
             1.0
         );
         // bf16 scoring agrees on these clear-cut states.
-        let low = select(&q, &obs, &cands, &noise, 0.0, Precision::Bf16);
+        let low = select(&q, &obs, &cands, &noise, 0.0, Precision::Bf16, 0.0);
         assert_eq!(Vec::<i64>::try_from(&low.choice).unwrap()[..3], [0, 1, 2]);
     }
 }

@@ -605,6 +605,7 @@ impl Agent {
                 &g_noise,
                 alpha,
                 self.precision,
+                self.cfg.guidance_margin,
             );
             fractions = guidance::selection_fractions(&g.choice, c as usize);
             margin = Some(guidance::score_margin(&g.score));
@@ -620,7 +621,7 @@ impl Agent {
                     kl.mean(Kind::Float)
                 }
                 BetaMode::Advantage => {
-                    let w = guidance::advantage_weight(&g.score, self.cfg.beta_cap);
+                    let w = guidance::advantage_weight(&g.score, &g.choice, self.cfg.beta_cap);
                     beta_weight = Some(w.mean(Kind::Float).double_value(&[]));
                     beta_active_share = Some(
                         w.gt(0.0)

@@ -643,3 +643,28 @@ fn the_mean_only_kl_is_the_full_kl_less_its_sigma_terms() {
         "mean-only KL {kl_mean} vs full {kl_full}"
     );
 }
+
+#[test]
+fn a_margin_no_source_clears_makes_the_target_policy_the_guidance_everywhere() {
+    // Same seed, replay and minibatch: with `guidance_margin` 0 (eq. 6) the sources win
+    // some states; with a margin of 1e9 · |score(π_tar)| none does, so π_g = π_tar at every
+    // state, the KL of eq. 7 is 0, and the actor loss is SAC's.
+    let first_update = |margin: f64| {
+        let mut cfg = small_cfg(Algorithm::Cup);
+        cfg.beta_mode = iob_config::BetaMode::Constant;
+        cfg.guidance_margin = margin;
+        cfg.updates_per_step = 1.0;
+        let mut a = agent(&cfg, 3);
+        let mut replay = a.new_replay();
+        fill(&mut a, &mut replay, 600, 5);
+        updates(&mut a, &replay, 1).remove(0)
+    };
+    let argmax = first_update(0.0);
+    let strict = first_update(1e9);
+    assert_eq!(argmax.sac_actor_loss, strict.sac_actor_loss);
+    let target = |m: &UpdateMetrics| *m.guidance_fractions.last().unwrap();
+    assert!(target(&argmax) < 1.0, "{:?}", argmax.guidance_fractions);
+    assert_eq!(target(&strict), 1.0, "{:?}", strict.guidance_fractions);
+    assert_eq!(strict.kl, Some(0.0));
+    assert_eq!(strict.actor_loss, strict.sac_actor_loss);
+}

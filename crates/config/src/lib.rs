@@ -341,6 +341,12 @@ pub struct AgentConfig {
     pub guidance_hold: u64,
     /// Actions sampled per candidate to estimate eq. 6.
     pub guidance_samples: usize,
+    /// How much better than the target policy a source must score to be the guidance, as
+    /// a fraction of |score(π_tar)|. 0 is eq. 6's argmax (the paper). m > 0 is a departure:
+    /// a source is π_g at s only where score(source) − score(π_tar) > m·|score(π_tar)|,
+    /// elsewhere π_tar is, so that near-ties decided by the critics' noise do not pull
+    /// π_tar toward a weaker policy (in the KL of eq. 7 and in Behavior-π alike).
+    pub guidance_margin: f64,
     /// Environment steps before guidance is used (the paper: 0.25M).
     pub guidance_start: u64,
     /// Arithmetic of the guidance scoring: `fp32` (exact, the default), `bf16`, or `auto`
@@ -411,6 +417,7 @@ impl Default for AgentConfig {
             epsilon: 0.2,
             guidance_hold: 1,
             guidance_samples: 5,
+            guidance_margin: 0.0,
             guidance_start: 250_000,
             guidance_precision: GuidancePrecision::Fp32,
             td_target_precision: GuidancePrecision::Fp32,

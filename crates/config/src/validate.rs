@@ -297,6 +297,22 @@ impl AgentConfig {
             ),
         )?;
         check(
+            self.guidance_margin.is_finite() && self.guidance_margin >= 0.0,
+            "agent.guidance_margin",
+            format!(
+                "must be >= 0 (0 is eq. 6's argmax), got {}",
+                self.guidance_margin
+            ),
+        )?;
+        check(
+            self.guidance_margin == 0.0 || self.algorithm.uses_guidance(),
+            "agent.guidance_margin",
+            format!(
+                "only CUP and IOB choose a guidance policy by eq. 6; {:?} does not (remove the key)",
+                self.algorithm
+            ),
+        )?;
+        check(
             self.kl_form == crate::KlForm::Full || self.algorithm.uses_guidance(),
             "agent.kl_form",
             format!(
@@ -466,6 +482,23 @@ mod tests {
         let err = parse("[agent]\nalgorithm = \"sac\"\nkl_form = \"mean\"\n").unwrap_err();
         assert!(
             err.contains("`agent.kl_form`") && err.contains("Sac"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn guidance_margin_is_eq_6_at_zero_and_refused_where_nothing_is_chosen() {
+        assert_eq!(parse(SOURCES).unwrap().agent.guidance_margin, 0.0);
+        let c = parse(&format!("{SOURCES}[agent]\nguidance_margin = 0.01\n")).unwrap();
+        assert_eq!(c.agent.guidance_margin, 0.01);
+        let err = parse(&format!("{SOURCES}[agent]\nguidance_margin = -0.1\n")).unwrap_err();
+        assert!(
+            err.contains("`agent.guidance_margin`") && err.contains("-0.1"),
+            "{err}"
+        );
+        let err = parse("[agent]\nalgorithm = \"sac\"\nguidance_margin = 0.01\n").unwrap_err();
+        assert!(
+            err.contains("`agent.guidance_margin`") && err.contains("Sac"),
             "{err}"
         );
     }

@@ -326,12 +326,14 @@ impl ContinualSuite {
         };
         set(&mut table, "agent", "algorithm", algorithm.into())?;
         if method == ContinualMethod::PacknetIob && !guided {
-            // PackNet+IOB's first task is SAC, without sources to hold a choice among or a
-            // KL to shape (SAC refuses both keys): its `guidance_hold` and `kl_form` hold
-            // from the second task on. For the SAC methods the keys stay, and are refused.
+            // PackNet+IOB's first task is SAC, without sources to choose among or a KL to
+            // shape (SAC refuses these keys): its `guidance_hold`, `guidance_margin` and
+            // `kl_form` hold from the second task on. For the SAC methods the keys stay,
+            // and are refused.
             if let Some(agent) = table.get_mut("agent").and_then(|a| a.as_table_mut()) {
-                agent.remove("guidance_hold");
-                agent.remove("kl_form");
+                for key in ["guidance_hold", "guidance_margin", "kl_form"] {
+                    agent.remove(key);
+                }
             }
         }
         let sources: Vec<toml::Value> = if guided {
@@ -493,33 +495,39 @@ mod tests {
     }
 
     #[test]
-    fn packnet_iob_holds_its_guidance_and_kl_form_from_the_second_task() {
+    fn packnet_iob_holds_its_guidance_keys_and_kl_form_from_the_second_task() {
         let dir = tempfile::tempdir().unwrap();
+        let keys = "guidance_hold = 10\nguidance_margin = 0.01\nkl_form = \"mean\"\n";
         let s = suite(
             dir.path(),
-            "[method_config.packnet-iob.agent]\nguidance_hold = 10\nkl_form = \"mean\"\n",
+            &format!("[method_config.packnet-iob.agent]\n{keys}"),
         )
         .unwrap();
+        let of = |c: &RunConfig| {
+            (
+                c.agent.algorithm,
+                c.agent.guidance_hold,
+                c.agent.guidance_margin,
+                c.agent.kl_form,
+            )
+        };
         let first = s.resolve(ContinualMethod::PacknetIob, 1, 0).unwrap();
         assert_eq!(
-            (
-                first.agent.algorithm,
-                first.agent.guidance_hold,
-                first.agent.kl_form
-            ),
-            (iob_config::Algorithm::Sac, 1, iob_config::KlForm::Full)
+            of(&first),
+            (iob_config::Algorithm::Sac, 1, 0.0, iob_config::KlForm::Full)
         );
         let second = s.resolve(ContinualMethod::PacknetIob, 1, 1).unwrap();
         assert_eq!(
+            of(&second),
             (
-                second.agent.algorithm,
-                second.agent.guidance_hold,
-                second.agent.kl_form
-            ),
-            (iob_config::Algorithm::Iob, 10, iob_config::KlForm::Mean)
+                iob_config::Algorithm::Iob,
+                10,
+                0.01,
+                iob_config::KlForm::Mean
+            )
         );
-        // The suite-wide `[config]` still may not hold SAC methods' guidance or KL form.
-        for key in ["guidance_hold = 10", "kl_form = \"mean\""] {
+        // The suite-wide `[config]` still may not give these keys to the SAC methods.
+        for key in keys.lines() {
             let s = suite(dir.path(), &format!("[config.agent]\n{key}\n")).unwrap();
             let err = s.resolve(ContinualMethod::Packnet, 1, 1).unwrap_err();
             let name = key.split(' ').next().unwrap();
