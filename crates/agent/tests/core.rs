@@ -618,23 +618,29 @@ fn a_held_guidance_choice_acts_for_k_steps_and_ends_with_its_episode() {
     );
 }
 
+/// The first update of an agent of `cfg` (seed 3) on 600 filled transitions, with one
+/// gradient update a step, so that two configs compared read the same networks, replay
+/// and minibatch.
+fn first_update(mut cfg: iob_config::AgentConfig) -> UpdateMetrics {
+    cfg.updates_per_step = 1.0;
+    let mut a = agent(&cfg, 3);
+    let mut replay = a.new_replay();
+    fill(&mut a, &mut replay, 600, 5);
+    updates(&mut a, &replay, 1).remove(0)
+}
+
 #[test]
 fn the_mean_only_kl_is_the_full_kl_less_its_sigma_terms() {
     // Same seed, same replay, same first minibatch and guidance choice: the two forms see
     // the same π_tar and π_g, and KL = mean term + Σ ½(r² − 1) − ln r with r = σ_tar / σ_g,
     // a sum of terms ≥ 0, so the mean-only value is below the full one wherever σ's differ.
-    let first_update = |form: iob_config::KlForm| {
+    let with_form = |form: iob_config::KlForm| {
         let mut cfg = small_cfg(Algorithm::Cup);
         cfg.kl_form = form;
-        // One gradient update, so that both read the same networks.
-        cfg.updates_per_step = 1.0;
-        let mut a = agent(&cfg, 3);
-        let mut replay = a.new_replay();
-        fill(&mut a, &mut replay, 600, 5);
-        updates(&mut a, &replay, 1).remove(0)
+        first_update(cfg)
     };
-    let full = first_update(iob_config::KlForm::Full);
-    let mean = first_update(iob_config::KlForm::Mean);
+    let full = with_form(iob_config::KlForm::Full);
+    let mean = with_form(iob_config::KlForm::Mean);
     assert_eq!(full.sac_actor_loss, mean.sac_actor_loss);
     assert_eq!(full.guidance_fractions, mean.guidance_fractions);
     let (kl_full, kl_mean) = (full.kl.unwrap(), mean.kl.unwrap());
@@ -649,18 +655,14 @@ fn a_margin_no_source_clears_makes_the_target_policy_the_guidance_everywhere() {
     // Same seed, replay and minibatch: with `guidance_margin` 0 (eq. 6) the sources win
     // some states; with a margin of 1e9 · |score(π_tar)| none does, so π_g = π_tar at every
     // state, the KL of eq. 7 is 0, and the actor loss is SAC's.
-    let first_update = |margin: f64| {
+    let with_margin = |margin: f64| {
         let mut cfg = small_cfg(Algorithm::Cup);
         cfg.beta_mode = iob_config::BetaMode::Constant;
         cfg.guidance_margin = margin;
-        cfg.updates_per_step = 1.0;
-        let mut a = agent(&cfg, 3);
-        let mut replay = a.new_replay();
-        fill(&mut a, &mut replay, 600, 5);
-        updates(&mut a, &replay, 1).remove(0)
+        first_update(cfg)
     };
-    let argmax = first_update(0.0);
-    let strict = first_update(1e9);
+    let argmax = with_margin(0.0);
+    let strict = with_margin(1e9);
     assert_eq!(argmax.sac_actor_loss, strict.sac_actor_loss);
     let target = |m: &UpdateMetrics| *m.guidance_fractions.last().unwrap();
     assert!(target(&argmax) < 1.0, "{:?}", argmax.guidance_fractions);
