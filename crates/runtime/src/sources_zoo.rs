@@ -222,21 +222,12 @@ pub fn eval_source(
         }
     }
     let summary: RolloutSummary = if let Some(script_task) = source.strip_prefix("scripted:") {
-        match clip {
-            None => iob_metaworld::cli::rollout(
-                task,
-                iob_metaworld::cli::PolicyKind::Scripted,
-                Some(script_task),
-                episodes,
-                seed,
-            )?,
-            Some(c) => {
-                let policy = iob_metaworld::policies::policy_for(script_task)?;
-                rollout_with(task, source, episodes, seed, &mut |obs| {
-                    Ok(policy.raw_action(obs).map(|a| a.clamp(-c, c)).to_vec())
-                })?
-            }
-        }
+        // ±1 is the environment's own clip (`ScriptedPolicy::act`).
+        let c = clip.unwrap_or(1.0);
+        let policy = iob_metaworld::policies::policy_for(script_task)?;
+        rollout_with(task, source, episodes, seed, &mut |obs| {
+            Ok(policy.raw_action(obs).map(|a| a.clamp(-c, c)).to_vec())
+        })?
     } else {
         let actor = load_source(Path::new(source))?;
         rollout_with(task, source, episodes, seed, &mut |obs| {
@@ -386,8 +377,19 @@ mod tests {
     fn a_clip_of_one_is_the_script_as_it_acts_and_a_tighter_one_acts_less() {
         let plain = eval_source("scripted:reach-v3", "reach-v3", 2, 3, None).unwrap();
         let at_one = eval_source("scripted:reach-v3", "reach-v3", 2, 3, Some(1.0)).unwrap();
-        assert_eq!(plain.success_rate, at_one.success_rate);
-        assert_eq!(plain.mean_return, at_one.mean_return);
+        // Meta-World's own rollout of the script (its `act`, clipped to ±1).
+        let reference = iob_metaworld::cli::rollout(
+            "reach-v3",
+            iob_metaworld::cli::PolicyKind::Scripted,
+            Some("reach-v3"),
+            2,
+            3,
+        )
+        .unwrap();
+        for r in [&plain, &at_one] {
+            assert_eq!(r.success_rate, reference.success_rate);
+            assert_eq!(r.mean_return, reference.mean_return);
+        }
         // Reach's proportional controller saturates far from the goal, so at ±0.05 the hand
         // moves a twentieth as fast and misses goals it reaches within 500 steps at ±1.
         let tight = eval_source("scripted:reach-v3", "reach-v3", 2, 3, Some(0.05)).unwrap();
