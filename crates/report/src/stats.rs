@@ -204,6 +204,31 @@ pub fn t_interval(values: &[f64]) -> Option<(f64, [f64; 2])> {
     Some((m, [m - half, m + half]))
 }
 
+/// The two-sided 90% Welch interval of mean(`a`) − mean(`b`): Student's t with the
+/// Welch–Satterthwaite degrees of freedom (rounded down, at least 1), the two samples'
+/// variances not assumed equal. `None` when either side has fewer than two values, since
+/// its variance is then unknown. With three seeds a side the percentile bootstrap draws
+/// from ten distinct resamples a side and under-covers; this interval does not.
+pub fn welch_interval(a: &[f64], b: &[f64]) -> Option<[f64; 2]> {
+    if a.len() < 2 || b.len() < 2 {
+        return None;
+    }
+    let moments = |v: &[f64]| {
+        let m = v.iter().sum::<f64>() / v.len() as f64;
+        let var = v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (v.len() - 1) as f64;
+        (m, var / v.len() as f64)
+    };
+    let ((ma, sa), (mb, sb)) = (moments(a), moments(b));
+    let difference = ma - mb;
+    let se2 = sa + sb;
+    if se2 == 0.0 {
+        return Some([difference, difference]);
+    }
+    let df = se2.powi(2) / (sa.powi(2) / (a.len() - 1) as f64 + sb.powi(2) / (b.len() - 1) as f64);
+    let half = student_t_95((df.floor() as usize).max(1)) * se2.sqrt();
+    Some([difference - half, difference + half])
+}
+
 /// The 95th percentile of Student's t with `df` degrees of freedom (`df` >= 1): a table up
 /// to 30, then the Cornish-Fisher expansion (error below 1e-4 there).
 pub fn student_t_95(df: usize) -> f64 {
@@ -264,6 +289,23 @@ mod tests {
         let c = curve(&[(0, 1.0), (100, 0.0), (200, 0.5), (402, 1.0), (500, 1.0)]);
         assert_eq!(mean_return(&c, 400), Some(50.0));
         assert_eq!(mean_return(&c[..1], 400), None);
+    }
+
+    #[test]
+    fn welch_interval_matches_a_hand_computed_one_and_needs_two_values_a_side() {
+        // a: mean 2, variance 1 (se² 1/3); b: no spread; df = (1/3)² / ((1/3)² / 2) = 2.
+        let [lo, hi] = welch_interval(&[1.0, 2.0, 3.0], &[0.0, 0.0, 0.0]).unwrap();
+        let half = 2.919986 * (1.0_f64 / 3.0).sqrt();
+        assert!((lo - (2.0 - half)).abs() < 1e-9 && (hi - (2.0 + half)).abs() < 1e-9);
+        // The same values on both sides: se² = 2 · (0.07 / 3) / 3, df = 4.
+        let [lo, hi] = welch_interval(&[0.4, 0.7, 0.6], &[0.7, 0.4, 0.6]).unwrap();
+        let half = 2.131847 * (2.0 * 0.07 / 9.0_f64).sqrt();
+        assert!(
+            (lo + half).abs() < 1e-9 && (hi - half).abs() < 1e-9,
+            "{lo} {hi}"
+        );
+        assert_eq!(welch_interval(&[0.5], &[0.1, 0.2]), None);
+        assert_eq!(welch_interval(&[0.5, 0.5], &[0.1, 0.1]), Some([0.4, 0.4]));
     }
 
     #[test]

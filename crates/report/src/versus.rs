@@ -16,7 +16,7 @@ use serde::Serialize;
 
 use crate::stats::{
     BOOTSTRAP_SEED, COVERAGE, RESAMPLES, average_replicates, bootstrap_forward_transfer_difference,
-    mean, percentile_interval,
+    mean, percentile_interval, welch_interval,
 };
 use crate::summary::{Groups, Summary, aucs, table_header, table_row};
 
@@ -30,6 +30,10 @@ pub struct Difference {
     pub above_zero: Option<f64>,
     /// Tasks behind an average (1 for a task's own difference).
     pub tasks: usize,
+    /// 90% Welch interval of the difference over the two methods' per-seed values, where
+    /// the report computes one (continual reports, two or more chains a side).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub welch_ci: Option<[f64; 2]>,
     #[serde(skip)]
     replicates: Vec<Option<f64>>,
 }
@@ -151,15 +155,26 @@ impl Versus {
 }
 
 impl Difference {
-    /// `+d [+lo, +hi] p>0 p` with `decimals` decimals (p with 2), or `+d` without an interval.
+    /// `+d [+lo, +hi] p>0 p` with `decimals` decimals (p with 2), or `+d` without an interval;
+    /// then `Welch [+lo, +hi]` where there is one.
     pub(crate) fn markdown_cell(&self, decimals: usize) -> String {
         let d = self.difference;
-        match (self.ci, self.above_zero) {
+        let cell = match (self.ci, self.above_zero) {
             (Some([lo, hi]), Some(p)) => {
                 format!("{d:+.decimals$} [{lo:+.decimals$}, {hi:+.decimals$}] p>0 {p:.2}")
             }
             _ => format!("{d:+.decimals$}"),
+        };
+        match self.welch_ci {
+            Some([lo, hi]) => format!("{cell} Welch [{lo:+.decimals$}, {hi:+.decimals$}]"),
+            None => cell,
         }
+    }
+
+    /// This difference with the Welch interval of `a` − `b` (per-seed values), where defined.
+    pub(crate) fn with_welch(mut self, a: &[f64], b: &[f64]) -> Self {
+        self.welch_ci = welch_interval(a, b);
+        self
     }
 
     pub(crate) fn new(difference: f64, replicates: Vec<Option<f64>>, tasks: usize) -> Self {
@@ -171,6 +186,7 @@ impl Difference {
             ci: percentile_interval(&defined, COVERAGE),
             above_zero,
             tasks,
+            welch_ci: None,
             replicates,
         }
     }

@@ -477,15 +477,40 @@ impl ContinualReport {
                 (Some(a), Some(b)) => Some(difference(a - b, |r| r.ft, shared.len())),
                 _ => None,
             };
+            // Per-chain values for the Welch intervals; a chain's FT is over the shared
+            // tasks against the reference's mean AUC (common to both sides).
+            let reference_aucs = mean_per_task(&self.reference);
+            let per_chain = |chains: &[Chain], value: fn(&Chain) -> f64| -> Vec<f64> {
+                chains.iter().map(value).collect()
+            };
+            let chain_fts = |chains: &[Chain]| -> Vec<f64> {
+                chains
+                    .iter()
+                    .filter_map(|c| {
+                        let fts: Option<Vec<f64>> = shared
+                            .iter()
+                            .map(|&i| forward_transfer(c.aucs[i]?, reference_aucs[i]?))
+                            .collect();
+                        mean(&fts?)
+                    })
+                    .collect()
+            };
+            let success = difference(m.success - base.success, |r| Some(r.success), all)
+                .with_welch(
+                    &per_chain(&m.chains, |c| c.success),
+                    &per_chain(&base.chains, |c| c.success),
+                );
+            let forgetting =
+                difference(m.forgetting - base.forgetting, |r| Some(r.forgetting), all).with_welch(
+                    &per_chain(&m.chains, |c| c.forgetting),
+                    &per_chain(&base.chains, |c| c.forgetting),
+                );
+            let ft = ft.map(|d| d.with_welch(&chain_fts(&m.chains), &chain_fts(&base.chains)));
             methods.insert(
                 name.clone(),
                 ContinualDifference {
-                    success: difference(m.success - base.success, |r| Some(r.success), all),
-                    forgetting: difference(
-                        m.forgetting - base.forgetting,
-                        |r| Some(r.forgetting),
-                        all,
-                    ),
+                    success,
+                    forgetting,
                     ft,
                 },
             );
@@ -603,7 +628,9 @@ impl ContinualReport {
         if let Some(v) = &self.versus {
             s.push_str(&format!(
                 "\n## Minus `{}`'s\n\nEach method's numbers minus `{}`'s, with the 90% \
-                 bootstrap interval of the difference; p>0 = share of the resamples above 0.\n\n\
+                 bootstrap interval of the difference; p>0 = share of the resamples above 0; \
+                 Welch: the 90% Welch interval over the chains (two or more a side), wider \
+                 and more honest than the bootstrap with few chains.\n\n\
                  | method | success | forgetting | FT |\n|---|---|---|---|\n",
                 v.baseline, v.baseline
             ));
@@ -656,6 +683,7 @@ impl ContinualReport {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::stats::welch_interval;
 
     fn run_folder(dir: &Path, task: &str, algorithm: &str, successes: &[f64]) {
         fs::create_dir_all(dir).unwrap();
@@ -696,6 +724,84 @@ mod tests {
         for (i, task) in tasks.iter().enumerate() {
             run_folder(&dir.join(format!("{i:02}-{task}")), task, "sac", aucs[i]);
         }
+    }
+
+    #[test]
+    fn versus_gives_the_welch_interval_of_the_chains_where_both_sides_have_two() {
+        let dir = tempfile::tempdir().unwrap();
+        let root = dir.path();
+        let sr = |a: f64, b: f64| [[a, 0.0], [a, b]];
+        chain(
+            root,
+            "finetune",
+            1,
+            &[[0.8, 0.0], [0.2, 0.6]],
+            [&[0.5, 1.0], &[0.0, 0.5]],
+        );
+        chain(
+            root,
+            "finetune",
+            2,
+            &[[1.0, 0.0], [0.4, 1.0]],
+            [&[0.5, 1.0], &[0.5, 0.5]],
+        );
+        chain(
+            root,
+            "packnet",
+            1,
+            &sr(0.8, 0.4),
+            [&[0.5, 1.0], &[0.0, 0.0]],
+        );
+        chain(
+            root,
+            "packnet",
+            2,
+            &sr(0.6, 0.2),
+            [&[0.5, 0.5], &[0.5, 0.5]],
+        );
+        chain(
+            root,
+            "packnet-iob",
+            1,
+            &sr(0.6, 0.2),
+            [&[0.5, 0.5], &[0.5, 0.5]],
+        );
+        let reference = [("reach-v3", [0.5, 0.5]), ("push-v3", [0.0, 0.5])];
+        for (task, successes) in reference {
+            let dir = root.join(format!("reference/{task}/sac/seed-1"));
+            run_folder(&dir, task, "sac", &successes);
+        }
+        let mut report = analyse_continual(root, None).unwrap();
+        report.compare_with("packnet").unwrap();
+        let finetune = &report.versus.as_ref().unwrap().methods["finetune"];
+        // Success per chain: finetune 0.4, 0.7; packnet 0.6, 0.4.
+        let [lo, hi] = finetune.success.welch_ci.unwrap();
+        let [want_lo, want_hi] = welch_interval(&[0.4, 0.7], &[0.6, 0.4]).unwrap();
+        assert!((lo - want_lo).abs() < 1e-12 && (hi - want_hi).abs() < 1e-12);
+        // FT per chain, the mean over reach (reference AUC 0.5) and push (0.25): finetune
+        // (0.5 + 0) / 2 and (0.5 + 1/3) / 2, packnet (0.5 − 1/3) / 2 and (0 + 1/3) / 2;
+        // the means' difference is the point, 1/3 − 1/8.
+        let ft = finetune.ft.as_ref().unwrap();
+        let (finetune_fts, packnet_fts) = ([0.25, 5.0 / 12.0], [1.0 / 12.0, 1.0 / 6.0]);
+        assert!(
+            (ft.difference - 5.0 / 24.0).abs() < 1e-12,
+            "{}",
+            ft.difference
+        );
+        let [lo, hi] = ft.welch_ci.unwrap();
+        let [want_lo, want_hi] = welch_interval(&finetune_fts, &packnet_fts).unwrap();
+        assert!((lo - want_lo).abs() < 1e-12 && (hi - want_hi).abs() < 1e-12);
+        // One chain a side: no variance, no Welch interval (and none in the JSON).
+        let one = &report.versus.as_ref().unwrap().methods["packnet-iob"];
+        assert_eq!(one.success.welch_ci, None);
+        let json = report.to_json();
+        assert!(json["versus"]["methods"]["finetune"]["success"]["welch_ci"].is_array());
+        assert!(
+            json["versus"]["methods"]["packnet-iob"]["success"]
+                .get("welch_ci")
+                .is_none()
+        );
+        assert!(report.markdown(None).contains(" Welch ["));
     }
 
     #[test]
