@@ -191,6 +191,20 @@ pub fn choose(score: &Tensor, margin: f64) -> Tensor {
     })
 }
 
+/// [`choose`] at one state, on plain scores (one per candidate, the target policy last):
+/// the first argmax, kept only where it clears the margin. For readers of eq. 6 outside
+/// the update (`iob sources probe`).
+pub fn choose_at(scores: &[f64], margin: f64) -> usize {
+    let last = scores.len() - 1;
+    let best = (0..scores.len()).fold(0, |b, i| if scores[i] > scores[b] { i } else { b });
+    let target = scores[last];
+    if margin == 0.0 || scores[best] - target > target.abs() * margin {
+        best
+    } else {
+        last
+    }
+}
+
 /// The chosen candidate's Gaussian at each state.
 pub fn gather(candidates: &TanhGaussian, choice: Tensor, score: Tensor) -> Guidance {
     let size = candidates.mean.size();
@@ -327,11 +341,27 @@ mod tests {
             "1 > 0.3 * 4 fails, 2 > 0.3 * 1 holds"
         );
         assert_eq!(picks(2.5), [2, 2, 2]);
+        // The one-state form agrees with the batched one, state by state.
+        let columns: Vec<Vec<f64>> = (0..3)
+            .map(|b| (0..3).map(|c| score.double_value(&[c, b])).collect())
+            .collect();
+        for m in [0.0, 0.3, 2.5] {
+            let one: Vec<i64> = columns.iter().map(|s| choose_at(s, m) as i64).collect();
+            assert_eq!(one, picks(m), "margin {m}");
+        }
         // Eq. 6's argmax at margin 0 even where the scores tie (the first candidate) or are
         // negative; a margin reads |score(π_tar)|: 0.5 > 0.1 * 2.5 holds, a tie never does.
         let tied = Tensor::from_slice(&[-3.0f32, -2.0, -3.0, -2.5]).view([2, 2]);
         assert_eq!(Vec::<i64>::try_from(choose(&tied, 0.0)).unwrap(), [0, 0]);
         assert_eq!(Vec::<i64>::try_from(choose(&tied, 0.1)).unwrap(), [1, 0]);
+        assert_eq!(
+            (choose_at(&[-3.0, -3.0], 0.0), choose_at(&[-2.0, -2.5], 0.0)),
+            (0, 0)
+        );
+        assert_eq!(
+            (choose_at(&[-3.0, -3.0], 0.1), choose_at(&[-2.0, -2.5], 0.1)),
+            (1, 0)
+        );
         // The state-dependent weight follows the choice: none where the margin kept π_tar.
         let w: Vec<f32> =
             Vec::try_from(advantage_weight(&score, &choose(&score, 0.3), 0.5)).unwrap();

@@ -50,6 +50,9 @@ pub struct Probe {
     pub alpha: f64,
     /// Whether the scores came from the target critics (`--target-critics`).
     pub target_critics: bool,
+    /// The run's `agent.guidance_margin`, with which the wins are counted (0: eq. 6's argmax).
+    #[serde(default)]
+    pub guidance_margin: f64,
     /// The candidates, the sources first and the target policy last (eq. 5's order).
     pub candidates: Vec<String>,
     /// One entry per candidate acting.
@@ -176,7 +179,7 @@ pub fn probe(req: &ProbeRequest) -> Result<Probe> {
                 req.seed,
                 req.target_critics,
             )?;
-            acted.add(&episode, &scores);
+            acted.add(&episode, &scores, cfg.guidance_margin);
             let mut from_t = |agent: &mut Agent, t: usize, first: usize, then: usize| {
                 agent.start_episode();
                 discounted_return(
@@ -238,6 +241,7 @@ pub fn probe(req: &ProbeRequest) -> Result<Probe> {
         env_step,
         alpha: agent.alpha(),
         target_critics: req.target_critics,
+        guidance_margin: cfg.guidance_margin,
         candidates,
         rollouts,
     })
@@ -247,7 +251,7 @@ pub fn probe(req: &ProbeRequest) -> Result<Probe> {
 pub fn render(probe: &Probe) -> String {
     let mut out = format!(
         "{} ({} on {}, checkpoint at env step {}, alpha {:.3e}{})\n\
-         wins: the share of the visited states at which each candidate has the largest eq. 6 score\n\n",
+         wins: the share of the visited states at which each candidate is eq. 6's choice{}\n\n",
         probe.run_dir.display(),
         probe.algorithm,
         probe.task,
@@ -257,6 +261,15 @@ pub fn render(probe: &Probe) -> String {
             ", scored with the target critics"
         } else {
             ""
+        },
+        if probe.guidance_margin > 0.0 {
+            format!(
+                " (a source only where it beats the target's score by more than {} of its \
+                 magnitude, the run's guidance_margin)",
+                probe.guidance_margin
+            )
+        } else {
+            String::new()
         }
     );
     let names = probe.candidates.join(" / ");
@@ -481,7 +494,9 @@ struct Acted {
 }
 
 impl Acted {
-    fn add(&mut self, episode: &Episode, all: &GuidanceScores) {
+    /// Counts eq. 6's choice at each state of `episode` (with the run's
+    /// `agent.guidance_margin`, as the update chooses) and the scores' advantages.
+    fn add(&mut self, episode: &Episode, all: &GuidanceScores, margin: f64) {
         let (scores, q, q_mean) = (&all.score, &all.q, &all.q_mean);
         let c = scores.len();
         self.wins.resize(c, 0);
@@ -493,9 +508,8 @@ impl Acted {
         self.successes += usize::from(episode.first_success.is_some());
         let target = &scores[c - 1];
         for b in 0..episode.states.len() {
-            let best = (0..c)
-                .max_by(|&i, &j| scores[i][b].total_cmp(&scores[j][b]))
-                .expect("at least the target policy");
+            let column: Vec<f64> = scores.iter().map(|s| s[b]).collect();
+            let best = iob_agent::guidance::choose_at(&column, margin);
             self.wins[best] += 1;
             self.states += 1;
             if episode.first_success.is_some_and(|t| b <= t) {
@@ -561,14 +575,18 @@ mod tests {
         let mut acted = Acted::default();
         let q = vec![vec![3.0, 0.0, 5.0], vec![1.0, 2.0, 1.0]];
         let q_mean = vec![vec![4.0, 1.0, 5.0], vec![1.0, 2.0, 2.0]];
-        acted.add(
-            &episode,
-            &GuidanceScores {
-                score: scores,
-                q,
-                q_mean,
-            },
-        );
+        let all = GuidanceScores {
+            score: scores,
+            q,
+            q_mean,
+        };
+        // With a guidance_margin of 2 the source's lead at state 0 (1, not more than
+        // 2 · |1|) leaves the state to the target; its lead at state 2 (4) clears it.
+        let mut with_margin = Acted::default();
+        with_margin.add(&episode, &all, 2.0);
+        let r = with_margin.summary("push-v3", &["push-v3".to_owned(), TARGET.to_owned()], 1);
+        assert_eq!(r.wins["push-v3"], 1.0 / 3.0);
+        acted.add(&episode, &all, 0.0);
         let names = vec!["push-v3".to_owned(), TARGET.to_owned()];
         let r = acted.summary("push-v3", &names, 1);
         assert_eq!(r.success_rate, 1.0);
