@@ -726,11 +726,8 @@ mod tests {
         }
     }
 
-    #[test]
-    fn versus_gives_the_welch_interval_of_the_chains_where_both_sides_have_two() {
-        let dir = tempfile::tempdir().unwrap();
-        let root = dir.path();
-        let sr = |a: f64, b: f64| [[a, 0.0], [a, b]];
+    /// Fine-tuning's two chains of the tests: success 0.4 and 0.7, forgetting 0.3 each.
+    fn finetune_chains(root: &Path) {
         chain(
             root,
             "finetune",
@@ -745,6 +742,14 @@ mod tests {
             &[[1.0, 0.0], [0.4, 1.0]],
             [&[0.5, 1.0], &[0.5, 0.5]],
         );
+    }
+
+    #[test]
+    fn versus_gives_the_welch_interval_of_the_chains_where_both_sides_have_two() {
+        let dir = tempfile::tempdir().unwrap();
+        let root = dir.path();
+        let sr = |a: f64, b: f64| [[a, 0.0], [a, b]];
+        finetune_chains(root);
         chain(
             root,
             "packnet",
@@ -808,20 +813,7 @@ mod tests {
     fn success_forgetting_and_forward_transfer_follow_table_3() {
         let dir = tempfile::tempdir().unwrap();
         let root = dir.path();
-        chain(
-            root,
-            "finetune",
-            1,
-            &[[0.8, 0.0], [0.2, 0.6]],
-            [&[0.5, 1.0], &[0.0, 0.5]],
-        );
-        chain(
-            root,
-            "finetune",
-            2,
-            &[[1.0, 0.0], [0.4, 1.0]],
-            [&[0.5, 1.0], &[0.5, 0.5]],
-        );
+        finetune_chains(root);
         chain(
             root,
             "packnet",
