@@ -291,6 +291,7 @@ kind = "random"
             "alpha",
             "candidates",
             "env_step",
+            "guidance_margin",
             "rollouts",
             "run_dir",
             "target_critics",
@@ -298,6 +299,10 @@ kind = "random"
         ]
     );
     assert_eq!(v["env_step"], 1200);
+    assert_eq!(
+        v["guidance_margin"], 0.0,
+        "eq. 6's argmax unless the run sets a margin"
+    );
     let candidates: Vec<&str> = v["candidates"]
         .as_array()
         .unwrap()
