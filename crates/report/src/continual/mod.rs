@@ -438,6 +438,7 @@ impl ContinualReport {
                 self.methods.keys().cloned().collect::<Vec<_>>().join(", ")
             );
         };
+        let reference_aucs = self.reference_aucs();
         let mut methods = BTreeMap::new();
         for (name, m) in self.methods.iter().filter(|(n, _)| *n != baseline) {
             // Both FTs over the same tasks, so that the difference compares like with like.
@@ -479,7 +480,6 @@ impl ContinualReport {
             };
             // Per-chain values for the Welch intervals; a chain's FT is over the shared
             // tasks against the reference's mean AUC (common to both sides).
-            let reference_aucs = mean_per_task(&self.reference);
             let per_chain = |chains: &[Chain], value: fn(&Chain) -> f64| -> Vec<f64> {
                 chains.iter().map(value).collect()
             };
